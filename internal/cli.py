@@ -1,0 +1,79 @@
+"""What the command-line entry points share: gin flags, loading splits from a Config, atomic
+writes, and turning user-input errors into one line and a non-zero exit."""
+
+import argparse
+import os
+import sys
+import tempfile
+from typing import Callable
+
+from internal import checkpoints
+from internal import configs
+from internal import datasets
+from internal import errors
+from internal import models
+from internal import train_utils
+
+
+def add_gin_flags(parser: argparse.ArgumentParser) -> None:
+  parser.add_argument('--gin_configs', action='append', default=[],
+                      help='gin config file (repeatable; later files override earlier ones)')
+  parser.add_argument('--gin_bindings', action='append', default=[],
+                      help="gin binding such as \"Config.max_steps = 100\" (repeatable)")
+
+
+def flag_error(flag: str, problem: str) -> errors.FilteredNerfError:
+  return errors.FilteredNerfError(f'{flag}: {problem}')
+
+
+def load_split(config: configs.Config, split: str) -> datasets.SceneSplit:
+  """The split of the config's dataset, with the config's data options."""
+  return datasets.load_split(
+      config.data_dir, split, dataset_format=config.dataset_format,
+      background=tuple(config.background), factor=config.factor, near=config.near,
+      far=config.far, normalize_poses=config.normalize_poses)
+
+
+def load_trained_model(config: configs.Config) -> tuple[models.Model, dict, int]:
+  """The model, its parameters and step from the newest checkpoint in config.checkpoint_dir."""
+  if config.checkpoint_dir is None or not os.path.isdir(config.checkpoint_dir):
+    raise flag_error('Config.checkpoint_dir', f'{config.checkpoint_dir!r} is not a folder')
+  mesh = train_utils.make_mesh()
+  model = train_utils.construct_model(config)
+  template = train_utils.create_train_state(model, config, train_utils.example_rays(1), mesh)
+  manager = checkpoints.open_manager(config.checkpoint_dir, config.max_checkpoints_to_keep)
+  state = checkpoints.restore_latest(manager, template)
+  manager.close()
+  if state is None:
+    raise flag_error('Config.checkpoint_dir', f'{config.checkpoint_dir}: no checkpoint found '
+                     '(train first)')
+  return model, state.params, int(state.step)
+
+
+def write_text_atomic(path: str, text: str) -> None:
+  """Writes a file so that readers see the old or the new contents, never a partial one."""
+  write_bytes_atomic(path, text.encode())
+
+
+def write_bytes_atomic(path: str, data: bytes) -> None:
+  directory = os.path.dirname(os.path.abspath(path))
+  os.makedirs(directory, exist_ok=True)
+  fd, tmp = tempfile.mkstemp(dir=directory, prefix='.' + os.path.basename(path) + '.')
+  try:
+    with os.fdopen(fd, 'wb') as f:
+      f.write(data)
+      f.flush()
+      os.fsync(f.fileno())
+    os.replace(tmp, path)
+  except BaseException:
+    os.unlink(tmp)
+    raise
+
+
+def run(main: Callable[[list[str]], None], argv: list[str]) -> None:
+  """Runs an entry point; bad user input ends it with one line on stderr and exit code 2."""
+  try:
+    main(argv)
+  except errors.FilteredNerfError as e:
+    print(f'error: {e}', file=sys.stderr)
+    sys.exit(2)

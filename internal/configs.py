@@ -1,0 +1,120 @@
+"""The experiment configuration (data, optimisation, logging) and strict gin parsing.
+
+Model hyper-parameters are bound where they live (`Model.*`, `NerfMLP.*`, `PropMLP.*`); `Config`
+holds what the training and rendering loops need. Unknown or misspelled bindings are errors.
+"""
+
+import dataclasses
+import os
+
+import gin
+
+from internal import errors
+
+_REPO_ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+@gin.configurable
+@dataclasses.dataclass(frozen=True)
+class Config:
+  """What train.py, eval.py and render.py need besides the model.
+
+  Attributes:
+    dataset_format: 'blender' (transforms_*.json) or 'colmap' (images/ + sparse/0).
+    data_dir: the scene folder.
+    checkpoint_dir: where checkpoints, metrics.jsonl and renders go.
+    background: sRGB background colour that RGBA images are composited over (and the model
+      renders behind the far plane).
+    factor: image downsampling factor.
+    near, far: ray bounds in the dataset's world units (None: the dataset's scene.json or the
+      loader's default).
+    normalize_poses: recentre and scale the cameras into the unit cube (None: the format's
+      default, on for COLMAP, off for Blender).
+    batch_size: rays per training step, over all devices.
+    max_steps: length of training (and of the learning-rate schedule).
+    lr_init, lr_final, lr_warmup_steps: log-linear decay from lr_init to lr_final, after a
+      linear warm-up from 0.
+    adam_beta1, adam_beta2, adam_eps: Adam's constants.
+    grad_max_norm: clip the global gradient norm to this (0 disables).
+    data_loss_space: 'srgb' or 'linear': where the colour MSE is taken.
+    interlevel_loss_mult, distortion_loss_mult: weights of the proposal and distortion losses.
+    seed: seeds parameter init, ray batches and jitter (the same seed repeats a run exactly).
+    print_every: steps between metrics lines (progress bar, metrics.jsonl).
+    checkpoint_every: steps between checkpoints (one is also written at the end).
+    eval_every: steps between test-set evaluations during training (0: never).
+    max_checkpoints_to_keep: older checkpoints are deleted.
+    render_chunk_size: rays per rendering call; memory does not grow with image size.
+  """
+  dataset_format: str = 'blender'
+  data_dir: str | None = None
+  checkpoint_dir: str | None = None
+  background: tuple[float, float, float] = (1.0, 1.0, 1.0)
+  factor: int = 1
+  near: float | None = None
+  far: float | None = None
+  normalize_poses: bool | None = None
+  batch_size: int = 4096
+  max_steps: int = 25000
+  lr_init: float = 2e-3
+  lr_final: float = 2e-5
+  lr_warmup_steps: int = 512
+  adam_beta1: float = 0.9
+  adam_beta2: float = 0.999
+  adam_eps: float = 1e-6
+  grad_max_norm: float = 0.001
+  data_loss_space: str = 'srgb'
+  interlevel_loss_mult: float = 1.0
+  distortion_loss_mult: float = 0.01
+  seed: int = 0
+  print_every: int = 100
+  checkpoint_every: int = 5000
+  eval_every: int = 0
+  max_checkpoints_to_keep: int = 3
+  render_chunk_size: int = 4096
+
+
+def parse_gin(gin_configs: list[str], gin_bindings: list[str]) -> None:
+  """Parses config files, then bindings, strictly; errors name the file or binding at fault."""
+  gin.clear_config()
+  gin.add_config_file_search_path(_REPO_ROOT)  # So `include 'configs/...'` works from anywhere.
+  sources = [(path, True) for path in gin_configs] + [(b, False) for b in gin_bindings]
+  for source, is_file in sources:
+    if is_file and not os.path.isfile(source):
+      raise errors.FilteredNerfError(f'{source}: gin config file not found')
+    try:
+      if is_file:
+        gin.parse_config_file(source, skip_unknown=False)
+      else:
+        gin.parse_config(source, skip_unknown=False)
+    except Exception as e:  # gin raises ValueError, KeyError, SyntaxError, ... for bad input.
+      what = source if is_file else f'--gin_bindings={source!r}'
+      message = ' '.join(str(e).split())  # One line.
+      raise errors.FilteredNerfError(f'{what}: {message}') from e
+
+
+def load_config(gin_configs: list[str], gin_bindings: list[str]) -> Config:
+  """Parses gin and returns the bound Config, checking the values that must make sense."""
+  parse_gin(gin_configs, gin_bindings)
+  config = Config()
+  _validate(config)
+  return config
+
+
+def _validate(config: Config) -> None:
+  def fail(field, problem):
+    raise errors.FilteredNerfError(f'Config.{field}: {problem}')
+
+  if config.data_dir is None:
+    fail('data_dir', 'not set (bind it with --gin_bindings="Config.data_dir = \'...\'")')
+  if config.dataset_format not in ('blender', 'colmap'):
+    fail('dataset_format', f'{config.dataset_format!r} is not "blender" or "colmap"')
+  for field in ('batch_size', 'max_steps', 'print_every', 'checkpoint_every', 'factor',
+                'render_chunk_size'):
+    if getattr(config, field) <= 0:
+      fail(field, f'must be positive, got {getattr(config, field)}')
+  if not (config.lr_init > 0 and config.lr_final > 0):
+    fail('lr_init', 'learning rates must be positive')
+  if config.data_loss_space not in ('srgb', 'linear'):
+    fail('data_loss_space', f'{config.data_loss_space!r} is not "srgb" or "linear"')
+  if len(config.background) != 3:
+    fail('background', f'needs 3 values, got {config.background!r}')

@@ -1,0 +1,213 @@
+"""The Mip-NeRF 360 model: proposal sampling, Gaussian encoding, MLPs and compositing.
+
+One rendering pass over a batch of rays is a loop over levels. Each level (1) samples intervals
+along the rays from the previous level's weights (histogram resampling in normalised distance s),
+(2) turns them into world-space Gaussians (conical frustums, contracted for unbounded scenes),
+(3) evaluates an MLP on their integrated positional encoding, and (4) composites. Proposal levels
+only predict density; the last level (the NeRF) also predicts colour.
+
+Shapes: R rays, S samples per ray. MLPs see flat [R*S, features] arrays: dense layers on 3-D
+inputs had a 2-5x slower backward pass on CPU (DESIGN.md section 8).
+"""
+
+from typing import Callable
+
+import flax.linen as nn
+import gin
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from internal import camera_utils
+from internal import coord
+from internal import image
+from internal import render
+from internal import stepfun
+
+
+class MLP(nn.Module):
+  """Density (and colour) of sample Gaussians.
+
+  Attributes mirror MultiNeRF's: an IPE of the Gaussian feeds `net_depth` dense layers of
+  `net_width` (with the input concatenated again after `skip_layer`); density comes from the last
+  of them; colour from a bottleneck concatenated with the encoded view direction.
+  """
+  net_depth: int = 8
+  net_width: int = 256
+  skip_layer: int = 4
+  bottleneck_width: int = 256
+  net_depth_viewdirs: int = 1
+  net_width_viewdirs: int = 128
+  min_deg_point: int = 0
+  max_deg_point: int = 12
+  deg_view: int = 4
+  density_bias: float = -1.0
+  rgb_padding: float = 0.001
+  use_viewdirs: bool = True
+  disable_rgb: bool = False
+
+  @nn.compact
+  def __call__(
+      self, means: jax.Array, covs: jax.Array, viewdirs: jax.Array | None
+  ) -> tuple[jax.Array, jax.Array | None]:
+    """Evaluates the field.
+
+    Args:
+      means: [N, 3] Gaussian means (contracted for unbounded scenes).
+      covs: [N, 3, 3] their covariances.
+      viewdirs: [N, 3] unit view directions (unused if `disable_rgb` or not `use_viewdirs`).
+
+    Returns:
+      density [N] (per unit world length, >= 0) and linear rgb [N, 3] in [-pad, 1 + pad],
+      or None for a density-only (proposal) MLP.
+    """
+    dense = lambda width: nn.Dense(width, kernel_init=nn.initializers.he_uniform())
+    mean_b, var_b = coord.lift_and_diagonalize(means, covs, coord.identity_basis())
+    x = coord.integrated_pos_enc(mean_b, var_b, self.min_deg_point, self.max_deg_point)
+    inputs = x
+    for i in range(self.net_depth):
+      x = nn.relu(dense(self.net_width)(x))
+      if i == self.skip_layer - 1 and i < self.net_depth - 1:
+        x = jnp.concatenate([x, inputs], axis=-1)
+    density = nn.softplus(nn.Dense(1)(x)[..., 0] + self.density_bias)
+    if self.disable_rgb:
+      return density, None
+
+    y = nn.Dense(self.bottleneck_width)(x)
+    if self.use_viewdirs:
+      y = jnp.concatenate([y, coord.pos_enc(viewdirs, 0, self.deg_view)], axis=-1)
+    for _ in range(self.net_depth_viewdirs):
+      y = nn.relu(dense(self.net_width_viewdirs)(y))
+    rgb = nn.sigmoid(nn.Dense(3)(y)) * (1 + 2 * self.rgb_padding) - self.rgb_padding
+    return density, rgb
+
+
+@gin.configurable
+class PropMLP(MLP):
+  """The proposal levels' density-only MLP (configured apart from the NeRF's)."""
+  net_depth: int = 4
+  net_width: int = 256
+  disable_rgb: bool = True
+
+
+@gin.configurable
+class NerfMLP(MLP):
+  """The final level's MLP."""
+
+
+@gin.configurable
+class Model(nn.Module):
+  """Proposal levels followed by one NeRF level.
+
+  Attributes:
+    num_prop_samples: intervals per ray on each proposal level.
+    num_nerf_samples: intervals per ray on the NeRF level.
+    num_levels: proposal levels + 1.
+    ray_warp: 'linear' (bounded scenes) or 'reciprocal' (unbounded): how s maps to depth.
+    contract_scene: apply the scene contraction (unbounded scenes). Off: the Gaussians reach the
+      encoding unchanged, and nothing of the contraction is traced.
+    anneal_slope: slope of the annealing of proposal weights over training.
+    resample_padding: added to weights before resampling, so no interval is ever unreachable.
+    stop_level_grad: block gradients through the sampled interval endpoints.
+    single_jitter: one jitter per ray (instead of per interval) when sampling.
+    background: linear-RGB background behind the far plane; the dataset composites over the same
+      colour (given in sRGB, as configs state colours).
+  """
+  num_prop_samples: int = 64
+  num_nerf_samples: int = 32
+  num_levels: int = 2
+  ray_warp: str = 'linear'
+  contract_scene: bool = False
+  anneal_slope: float = 10.0
+  resample_padding: float = 0.0
+  stop_level_grad: bool = True
+  single_jitter: bool = True
+  background: tuple[float, float, float] = (1.0, 1.0, 1.0)
+
+  @nn.compact
+  def __call__(
+      self, rng: jax.Array | None, rays: camera_utils.Rays, train_frac: jax.Array | float
+  ) -> list[dict[str, jax.Array]]:
+    """Renders a batch of rays.
+
+    Args:
+      rng: PRNG key for stratified jitter, or None for deterministic samples (rendering).
+      rays: leaves [R, ...].
+      train_frac: training progress in [0, 1] (annealing); 1 at render time.
+
+    Returns:
+      One dict per level, proposal levels first: 'sdist' [R, S+1], 'weights' [R, S]; the last
+      level also 'rgb' [R, 3], 'acc' [R], 'depth' [R] (depth along the optical axis).
+    """
+    prop_mlp, nerf_mlp = PropMLP(name='PropMLP'), NerfMLP(name='NerfMLP')
+    t_to_s, s_to_t = stepfun.construct_ray_warps(self.ray_warp, rays.near, rays.far)
+    del t_to_s  # Sampling happens in s throughout; only s -> t is needed.
+    sdist = jnp.broadcast_to(jnp.array([0.0, 1.0]), rays.near.shape[:-1] + (2,))
+    logits = jnp.zeros(rays.near.shape[:-1] + (1,))
+    renderings = []
+    for level in range(self.num_levels):
+      is_prop = level < self.num_levels - 1
+      key = None if rng is None else jax.random.fold_in(rng, level)
+      sdist = self._resample(key, sdist, logits, level, train_frac)
+      tdist = s_to_t(sdist)
+      density, rgb = self._evaluate(prop_mlp if is_prop else nerf_mlp, rays, tdist)
+      weights = render.compute_alpha_weights(density, tdist, rays.directions)
+      level_out = {'sdist': sdist, 'weights': weights}
+      if not is_prop:
+        bg_rgb = image.srgb_to_linear(jnp.array(self.background))
+        level_out.update(render.volumetric_rendering(rgb, weights, tdist, bg_rgb))
+      renderings.append(level_out)
+      logits = jnp.where(sdist[..., 1:] > sdist[..., :-1],
+                         jnp.log(weights + self.resample_padding), -jnp.inf)
+    return renderings
+
+  def _resample(self, key, sdist, logits, level, train_frac):
+    """Interval endpoints for `level`, drawn from the previous level's (annealed) weights."""
+    num_samples = self.num_nerf_samples if level == self.num_levels - 1 else self.num_prop_samples
+    if level > 0:
+      logits = stepfun.anneal_exponent(train_frac, self.anneal_slope) * logits
+      # -inf * 0 is nan: keep empty intervals empty.
+      logits = jnp.where(jnp.isfinite(logits), logits, -jnp.inf)
+    new_sdist = stepfun.sample_intervals(key, sdist, logits, num_samples, self.single_jitter)
+    return jax.lax.stop_gradient(new_sdist) if self.stop_level_grad else new_sdist
+
+  def _evaluate(self, mlp, rays, tdist):
+    """Density [R, S] and rgb [R, S, 3] (or None) of the Gaussians of the intervals `tdist`."""
+    means, covs = render.cast_rays(tdist, rays.origins, rays.directions, rays.radii)
+    if self.contract_scene:
+      means, covs = coord.track_linearize(coord.contract, means, covs)
+    num_rays, num_samples = means.shape[:2]
+    viewdirs = jnp.broadcast_to(rays.viewdirs[:, None, :], means.shape).reshape(-1, 3)
+    density, rgb = mlp(means.reshape(-1, 3), covs.reshape(-1, 3, 3), viewdirs)
+    density = density.reshape(num_rays, num_samples)
+    rgb = None if rgb is None else rgb.reshape(num_rays, num_samples, 3)
+    return density, rgb
+
+
+def render_image(
+    render_fn: Callable[[camera_utils.Rays], dict[str, jax.Array]],
+    rays: camera_utils.Rays, chunk_size: int) -> dict[str, np.ndarray]:
+  """Renders an image chunk by chunk, so memory does not grow with the image size.
+
+  Args:
+    render_fn: maps rays with leaves [chunk_size, ...] to outputs [chunk_size, ...]; called with a
+      fixed shape (the last chunk is padded) so it compiles once.
+    rays: leaves [H, W, ...].
+    chunk_size: rays per call.
+
+  Returns:
+    The outputs reassembled as numpy arrays [H, W, ...].
+  """
+  height, width = rays.origins.shape[:2]
+  num_rays = height * width
+  flat = jax.tree_util.tree_map(lambda x: np.asarray(x).reshape((num_rays,) + x.shape[2:]), rays)
+  chunks = []
+  for start in range(0, num_rays, chunk_size):
+    chunk = jax.tree_util.tree_map(lambda x: x[start:start + chunk_size], flat)
+    pad = chunk_size - chunk.origins.shape[0]
+    if pad:
+      chunk = jax.tree_util.tree_map(lambda x: np.pad(x, [(0, pad)] + [(0, 0)] * (x.ndim - 1), mode='edge'), chunk)
+    out = render_fn(chunk)
+    chunks.append(jax.tree_util.tree_map(lambda x: np.asarray(x)[:chunk_size - pad], out))
+  joined = jax.tree_util.tree_map(lambda *xs: np.concatenate(xs, axis=0), *chunks)
+  return jax.tree_util.tree_map(lambda x: x.reshape((height, width) + x.shape[1:]), joined)

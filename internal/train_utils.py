@@ -1,0 +1,172 @@
+"""Training: optimiser and schedule, ray batches, the data-parallel train step.
+
+Data parallelism uses `jax.sharding`: a 1-D mesh over all devices with axis 'data'; ray batches
+are split along it, parameters and optimiser state are replicated, and XLA inserts the gradient
+all-reduce. Multi-host runs use the same code after `jax.distributed.initialize()`.
+"""
+
+from typing import Any, Callable
+
+import flax
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+from internal import camera_utils
+from internal import configs
+from internal import datasets
+from internal import errors
+from internal import image
+from internal import losses
+from internal import models
+
+
+@flax.struct.dataclass
+class Batch:
+  """Training rays and their target colours (linear RGB). Leaves [B, ...]."""
+  rays: camera_utils.Rays
+  rgb: jax.Array
+
+
+@flax.struct.dataclass
+class TrainState:
+  """Everything a checkpoint holds: resuming from it continues the run exactly."""
+  step: jax.Array            # [] int32, steps taken (skipped ones included)
+  params: Any
+  opt_state: Any
+  skipped_steps: jax.Array   # [] int32, steps whose loss or gradients were not finite
+
+
+def learning_rate_schedule(config: configs.Config) -> Callable[[jax.Array], jax.Array]:
+  """Linear warm-up from 0 over lr_warmup_steps, times log-linear decay lr_init -> lr_final."""
+  def schedule(step):
+    progress = jnp.clip(step / config.max_steps, 0, 1)
+    decayed = jnp.exp(jnp.log(config.lr_init) * (1 - progress) + jnp.log(config.lr_final) * progress)
+    warmup = jnp.clip(step / max(1, config.lr_warmup_steps), 0, 1)
+    return decayed * warmup
+  return schedule
+
+
+def create_optimizer(config: configs.Config) -> optax.GradientTransformation:
+  """Adam on the schedule, after global-norm gradient clipping (if enabled)."""
+  adam = optax.adam(learning_rate_schedule(config), b1=config.adam_beta1, b2=config.adam_beta2,
+                    eps=config.adam_eps)
+  if config.grad_max_norm > 0:
+    return optax.chain(optax.clip_by_global_norm(config.grad_max_norm), adam)
+  return adam
+
+
+def make_mesh(devices: list[jax.Device] | None = None) -> Mesh:
+  """A 1-D mesh, axis 'data', over `devices` (default: every device of every host)."""
+  return Mesh(np.array(jax.devices() if devices is None else devices), ('data',))
+
+
+def create_train_state(
+    model: models.Model, config: configs.Config, example_rays: camera_utils.Rays,
+    mesh: Mesh) -> TrainState:
+  """Initialises parameters and optimiser state from config.seed, replicated over the mesh."""
+  init_rng = jax.random.PRNGKey(config.seed)
+  params = jax.jit(lambda r, x: model.init(r, None, x, 1.0))(init_rng, example_rays)['params']
+  state = TrainState(step=jnp.zeros((), jnp.int32), params=params,
+                     opt_state=create_optimizer(config).init(params),
+                     skipped_steps=jnp.zeros((), jnp.int32))
+  return jax.device_put(state, NamedSharding(mesh, PartitionSpec()))
+
+
+class RayBatcher:
+  """Uniformly random training rays, drawn on the host from all training pixels.
+
+  The batch for a step depends only on (seed, step), so a resumed run sees the same batches as
+  an uninterrupted one.
+  """
+
+  def __init__(self, split: datasets.SceneSplit, batch_size: int, seed: int, mesh: Mesh):
+    if batch_size % mesh.size:
+      raise errors.FilteredNerfError(
+          f'Config.batch_size: {batch_size} is not divisible by the {mesh.size} devices')
+    rays = split.all_rays()
+    num_pixels = split.images.shape[0] * split.height * split.width
+    self._rays = jax.tree_util.tree_map(lambda x: np.asarray(x).reshape(num_pixels, -1), rays)
+    self._rgb = split.images.reshape(num_pixels, 3)
+    self._batch_size, self._seed = batch_size, seed
+    self._sharding = NamedSharding(mesh, PartitionSpec('data'))
+
+  def __call__(self, step: int) -> Batch:
+    rng = np.random.default_rng([self._seed, step])
+    idx = rng.integers(0, self._rgb.shape[0], self._batch_size)
+    batch = Batch(rays=jax.tree_util.tree_map(lambda x: x[idx], self._rays), rgb=self._rgb[idx])
+    return jax.device_put(batch, self._sharding)
+
+
+def _all_finite(tree) -> jax.Array:
+  leaves = jax.tree_util.tree_leaves(tree)
+  return jnp.all(jnp.array([jnp.all(jnp.isfinite(x)) for x in leaves]))
+
+
+def compute_loss(params, model: models.Model, config: configs.Config, batch: Batch,
+                 rng: jax.Array, train_frac: jax.Array) -> tuple[jax.Array, dict[str, jax.Array]]:
+  """The total training loss and its parts."""
+  renderings = model.apply({'params': params}, rng, batch.rays, train_frac)
+  data = losses.rgb_loss(renderings[-1]['rgb'], batch.rgb, config.data_loss_space)
+  interlevel = losses.interlevel_loss(renderings)
+  distortion = losses.distortion_loss(renderings)
+  loss = (data + config.interlevel_loss_mult * interlevel
+          + config.distortion_loss_mult * distortion)
+  srgb_mse = jnp.mean((image.linear_to_srgb(jnp.clip(renderings[-1]['rgb'], 0, 1))
+                       - image.linear_to_srgb(batch.rgb))**2)
+  return loss, {'loss': loss, 'data_loss': data, 'interlevel_loss': interlevel,
+                'distortion_loss': distortion, 'psnr': image.mse_to_psnr(srgb_mse)}
+
+
+def make_train_step(model: models.Model, config: configs.Config, mesh: Mesh):
+  """The jitted step (state, batch) -> (state, stats).
+
+  A step whose loss or gradients are not finite leaves parameters and optimiser state as they
+  were and counts itself in `skipped_steps`.
+  """
+  optimizer = create_optimizer(config)
+  replicated = NamedSharding(mesh, PartitionSpec())
+
+  def step_fn(state: TrainState, batch: Batch) -> tuple[TrainState, dict[str, jax.Array]]:
+    rng = jax.random.fold_in(jax.random.PRNGKey(config.seed), state.step)
+    train_frac = state.step / config.max_steps
+    grad_fn = jax.value_and_grad(compute_loss, has_aux=True)
+    (loss, stats), grads = grad_fn(state.params, model, config, batch, rng, train_frac)
+    updates, new_opt_state = optimizer.update(grads, state.opt_state, state.params)
+    new_params = optax.apply_updates(state.params, updates)
+    finite = jnp.isfinite(loss) & _all_finite(grads)
+    keep = lambda new, old: jax.tree_util.tree_map(lambda n, o: jnp.where(finite, n, o), new, old)
+    new_state = TrainState(
+        step=state.step + 1,
+        params=keep(new_params, state.params),
+        opt_state=keep(new_opt_state, state.opt_state),
+        skipped_steps=state.skipped_steps + (~finite).astype(jnp.int32))
+    stats = dict(stats, grad_norm=optax.global_norm(grads),
+                 learning_rate=learning_rate_schedule(config)(state.step),
+                 finite=finite)
+    return new_state, stats
+
+  return jax.jit(step_fn, out_shardings=(replicated, replicated), donate_argnums=(0,))
+
+
+def make_render_fn(model: models.Model, params) -> Callable[[camera_utils.Rays], dict]:
+  """Deterministic rendering of a chunk of rays: NeRF-level rgb, depth and acc."""
+  @jax.jit
+  def render_fn(rays):
+    out = model.apply({'params': params}, None, rays, 1.0)[-1]
+    return {k: out[k] for k in ('rgb', 'depth', 'acc')}
+  return render_fn
+
+
+def construct_model(config: configs.Config) -> models.Model:
+  """The gin-configured model, compositing over the config's background."""
+  return models.Model(background=tuple(config.background))
+
+
+def example_rays(num_rays: int) -> camera_utils.Rays:
+  """Dummy rays with the leaf shapes of a batch, for parameter initialisation."""
+  ones = lambda d: jnp.ones((num_rays, d), jnp.float32)
+  return camera_utils.Rays(origins=ones(3), directions=ones(3), viewdirs=ones(3) / np.sqrt(3),
+                           radii=ones(1) * 1e-3, near=ones(1), far=ones(1) * 2)

@@ -1,0 +1,44 @@
+"""Strict gin parsing: unknown or misspelled bindings are errors that name them."""
+
+import pytest
+
+from internal import configs
+from internal import errors
+from internal import models  # noqa: F401  (registers Model, NerfMLP and PropMLP with gin)
+
+
+def test_cpu_config_parses_and_binds_config_fields():
+  config = configs.load_config(['configs/cpu.gin'], ['Config.max_steps = 7'])
+  assert config.max_steps == 7 and config.batch_size == 256
+  assert config.data_dir == 'data/stilllife'
+
+
+@pytest.mark.parametrize('binding,named', [
+    ('Config.max_stepz = 3', 'max_stepz'),
+    ('Modle.num_levels = 2', 'Modle'),
+    ('NerfMLP.net_widht = 3', 'net_widht'),
+    ('Config.max_steps = ', 'Config.max_steps'),
+])
+def test_bad_binding_is_an_error_naming_it(binding, named):
+  with pytest.raises(errors.FilteredNerfError) as info:
+    configs.load_config(['configs/cpu.gin'], [binding])
+  message = str(info.value)
+  assert named in message and '\n' not in message
+
+
+def test_missing_config_file_is_named(tmp_path):
+  missing = str(tmp_path / 'nope.gin')
+  with pytest.raises(errors.FilteredNerfError, match='nope.gin'):
+    configs.load_config([missing], [])
+
+
+def test_bad_line_in_a_config_file_names_the_file(tmp_path):
+  path = tmp_path / 'bad.gin'
+  path.write_text('Config.max_steps = 3\nConfig.unknown_field = 1\n')
+  with pytest.raises(errors.FilteredNerfError, match='bad.gin'):
+    configs.load_config([str(path)], [])
+
+
+def test_nonsense_values_are_rejected():
+  with pytest.raises(errors.FilteredNerfError, match='Config.batch_size'):
+    configs.load_config(['configs/cpu.gin'], ['Config.batch_size = 0'])

@@ -1,0 +1,84 @@
+"""Tests of internal/models.py: shapes, ranges, determinism, chunked rendering."""
+
+import gin
+import jax
+import numpy as np
+import pytest
+
+from internal import camera_utils
+from internal import models
+
+
+def _rays(n, seed=0):
+  rng = np.random.default_rng(seed)
+  d = rng.normal(size=(n, 3)).astype(np.float32) * 0.3
+  d[:, 2] = -1
+  return camera_utils.Rays(
+      origins=np.tile(np.array([[0, 0, 4.0]], np.float32), (n, 1)), directions=d,
+      viewdirs=d / np.linalg.norm(d, axis=-1, keepdims=True),
+      radii=np.full((n, 1), 1e-2, np.float32), near=np.full((n, 1), 2.0, np.float32),
+      far=np.full((n, 1), 6.0, np.float32))
+
+
+@pytest.fixture(autouse=True)
+def small_model():
+  gin.clear_config()
+  gin.parse_config("""
+    PropMLP.net_depth = 1
+    PropMLP.net_width = 16
+    NerfMLP.net_depth = 2
+    NerfMLP.net_width = 32
+    NerfMLP.bottleneck_width = 16
+    NerfMLP.net_width_viewdirs = 16
+  """)
+  yield
+  gin.clear_config()
+
+
+@pytest.mark.parametrize('contract_scene,ray_warp', [(False, 'linear'), (True, 'reciprocal')])
+def test_outputs_have_the_documented_shapes_and_ranges(contract_scene, ray_warp):
+  model = models.Model(num_prop_samples=12, num_nerf_samples=6, num_levels=3,
+                       contract_scene=contract_scene, ray_warp=ray_warp)
+  rays = _rays(10)
+  params = model.init(jax.random.PRNGKey(0), None, rays, 1.0)
+  out = model.apply(params, jax.random.PRNGKey(1), rays, 0.5)
+  assert len(out) == 3
+  assert out[0]['sdist'].shape == (10, 13) and out[0]['weights'].shape == (10, 12)
+  assert out[-1]['sdist'].shape == (10, 7) and out[-1]['rgb'].shape == (10, 3)
+  assert np.all(np.asarray(out[-1]['acc']) <= 1 + 1e-5)
+  depth = np.asarray(out[-1]['depth'])
+  assert np.all((depth >= 2 - 1e-4) & (depth <= 6 + 1e-4))
+  rgb = np.asarray(out[-1]['rgb'])
+  assert np.all(np.isfinite(rgb)) and rgb.min() > -0.01 and rgb.max() < 1.01
+
+
+def test_rendering_without_rng_is_deterministic_and_jitter_changes_samples():
+  model = models.Model(num_prop_samples=8, num_nerf_samples=4)
+  rays = _rays(5)
+  params = model.init(jax.random.PRNGKey(0), None, rays, 1.0)
+  a = model.apply(params, None, rays, 1.0)[-1]['rgb']
+  b = model.apply(params, None, rays, 1.0)[-1]['rgb']
+  np.testing.assert_array_equal(a, b)
+  s1 = model.apply(params, jax.random.PRNGKey(1), rays, 1.0)[-1]['sdist']
+  s2 = model.apply(params, jax.random.PRNGKey(2), rays, 1.0)[-1]['sdist']
+  assert not np.allclose(s1, s2)
+
+
+def test_chunked_rendering_equals_one_call():
+  model = models.Model(num_prop_samples=8, num_nerf_samples=4)
+  rays = _rays(6 * 7)
+  params = model.init(jax.random.PRNGKey(0), None, rays, 1.0)
+  render_fn = jax.jit(lambda r: model.apply(params, None, r, 1.0)[-1])
+  whole = render_fn(rays)
+  image_rays = jax.tree_util.tree_map(lambda x: x.reshape((6, 7) + x.shape[1:]), rays)
+  chunked = models.render_image(render_fn, image_rays, chunk_size=5)  # 42 = 8 * 5 + 2: padded.
+  np.testing.assert_allclose(chunked['rgb'].reshape(-1, 3), whole['rgb'], atol=1e-6)
+  np.testing.assert_allclose(chunked['depth'].reshape(-1), whole['depth'], atol=1e-5)
+
+
+def test_gin_bindings_reach_the_mlps():
+  gin.parse_config('NerfMLP.net_width = 24')
+  model = models.Model(num_prop_samples=4, num_nerf_samples=4)
+  params = model.init(jax.random.PRNGKey(0), None, _rays(2), 1.0)['params']
+  assert params['NerfMLP']['Dense_0']['kernel'].shape[-1] == 24
+  assert params['PropMLP']['Dense_0']['kernel'].shape[-1] == 16

@@ -1,0 +1,122 @@
+"""Trains a model: python train.py --gin_configs=configs/cpu.gin [--gin_bindings=...].
+
+Resumes from the newest checkpoint in Config.checkpoint_dir. Appends one JSON line per
+`print_every` steps to checkpoint_dir/metrics.jsonl (and test-set metrics every `eval_every`).
+"""
+
+import argparse
+import json
+import os
+import sys
+import time
+
+import gin
+import jax
+import numpy as np
+import tqdm
+
+from internal import checkpoints
+from internal import cli
+from internal import configs
+from internal import datasets
+from internal import evaluation
+from internal import train_utils
+
+
+def main(argv: list[str]) -> None:
+  parser = argparse.ArgumentParser(description=__doc__)
+  cli.add_gin_flags(parser)
+  args = parser.parse_args(argv)
+  config = configs.load_config(args.gin_configs, args.gin_bindings)
+  if config.checkpoint_dir is None:
+    raise cli.flag_error('Config.checkpoint_dir', 'not set')
+  train_split = cli.load_split(config, 'train')
+  test_split = cli.load_split(config, 'test') if config.eval_every else None
+
+  mesh = train_utils.make_mesh()
+  model = train_utils.construct_model(config)
+  state = train_utils.create_train_state(
+      model, config, train_utils.example_rays(config.batch_size // mesh.size), mesh)
+  manager = checkpoints.open_manager(config.checkpoint_dir, config.max_checkpoints_to_keep)
+  restored = checkpoints.restore_latest(manager, state)
+  if restored is not None:
+    state = restored
+  start_step = int(state.step)
+  metrics_log = MetricsLog(os.path.join(config.checkpoint_dir, 'metrics.jsonl'), start_step)
+  cli.write_text_atomic(os.path.join(config.checkpoint_dir, 'config.gin'),
+                        gin.config_str())
+
+  batcher = train_utils.RayBatcher(train_split, config.batch_size, config.seed, mesh)
+  train_step = train_utils.make_train_step(model, config, mesh)
+  progress = tqdm.tqdm(total=config.max_steps, initial=start_step, desc='train',
+                       dynamic_ncols=True, disable=None)
+  interval_start, interval_stats = time.perf_counter(), []
+  for step in range(start_step + 1, config.max_steps + 1):
+    state, stats = train_step(state, batcher(step - 1))
+    interval_stats.append(stats)  # Still on device: fetched once per print interval.
+    if step % config.print_every == 0 or step == config.max_steps:
+      interval_steps = len(interval_stats)
+      # Means over the interval: one step's loss is too noisy to read.
+      fetched = jax.device_get(interval_stats)
+      record = {k: float(np.mean([s[k] for s in fetched])) for k in stats}
+      elapsed = time.perf_counter() - interval_start
+      metrics_log.train_seconds += elapsed
+      record.update(step=step, skipped_steps=int(state.skipped_steps),
+                    steps_per_second=interval_steps / elapsed,
+                    rays_per_second=interval_steps * config.batch_size / elapsed)
+      metrics_log.write(record)
+      progress.set_postfix(loss=f'{record["loss"]:.4f}', psnr=f'{record["psnr"]:.2f}',
+                           rays_s=f'{record["rays_per_second"]:.0f}')
+      progress.update(interval_steps)
+      interval_start, interval_stats = time.perf_counter(), []
+    if test_split is not None and (step % config.eval_every == 0 or step == config.max_steps):
+      eval_start = time.perf_counter()
+      render_fn = train_utils.make_render_fn(model, state.params)
+      result = evaluation.evaluate_split(render_fn, test_split, config.render_chunk_size)
+      metrics_log.write({'step': step, 'test_psnr': result['mean']['psnr'],
+                         'test_ssim': result['mean']['ssim']})
+      progress.write(f'step {step}: test PSNR {result["mean"]["psnr"]:.2f} dB, '
+                     f'SSIM {result["mean"]["ssim"]:.4f}')
+      interval_start += time.perf_counter() - eval_start  # Evaluation is not training time.
+    if step % config.checkpoint_every == 0 or step == config.max_steps:
+      save_start = time.perf_counter()
+      checkpoints.save(manager, step, state)
+      interval_start += time.perf_counter() - save_start
+  progress.close()
+  manager.close()
+
+
+class MetricsLog:
+  """metrics.jsonl: one JSON object per line, each with 'step' and 'train_seconds'.
+
+  On resume, lines past the restored step (written after the last checkpoint) are dropped, so the
+  log stays continuous, and training time carries on from the last kept line.
+  """
+
+  def __init__(self, path: str, resume_step: int):
+    self.path = path
+    kept = []
+    if os.path.exists(path):
+      with open(path) as f:
+        for line in f:
+          if not line.strip():
+            continue
+          try:
+            record = json.loads(line)
+          except json.JSONDecodeError:
+            break  # A line cut short by a kill: nothing after it can be trusted.
+          if record.get('step', 0) > resume_step:
+            break
+          kept.append(record)
+    cli.write_text_atomic(path, ''.join(json.dumps(r) + '\n' for r in kept))
+    self.train_seconds = kept[-1].get('train_seconds', 0.0) if kept else 0.0
+
+  def write(self, record: dict) -> None:
+    record = dict(record, train_seconds=self.train_seconds, time=time.time())
+    with open(self.path, 'a') as f:
+      f.write(json.dumps(record) + '\n')
+      f.flush()
+
+
+if __name__ == '__main__':
+  cli.run(main, sys.argv[1:])
