@@ -57,8 +57,11 @@ def invert_cdf(u: jax.Array, t: jax.Array, w_logits: jax.Array) -> jax.Array:
   Returns:
     [..., M] samples, linear within each interval.
   """
-  cdf = integrate_weights(jax.nn.softmax(w_logits, axis=-1))
-  return _interp_rows(u, cdf, t)
+  w = jax.nn.softmax(w_logits, axis=-1)
+  # A row whose logits are all -inf (an empty proposal) is sampled uniformly over its range.
+  uniform = (t[..., 1:] - t[..., :-1]) / jnp.maximum(_EPS, t[..., -1:] - t[..., :1])
+  w = jnp.where(jnp.all(jnp.isfinite(w), axis=-1, keepdims=True), w, uniform)
+  return _interp_rows(u, integrate_weights(w), t)
 
 
 def _interp_rows(x: jax.Array, xp: jax.Array, fp: jax.Array) -> jax.Array:

@@ -29,6 +29,13 @@ def test_deterministic_samples_are_stratum_centres_of_the_cdf():
   np.testing.assert_allclose(samples, [0.125, 0.375, 0.625, 0.875], rtol=1e-6)
 
 
+def test_an_empty_histogram_is_sampled_uniformly_not_as_nan():
+  t = np.array([0.0, 0.5, 1.0], np.float32)
+  logits = np.full(2, -np.inf, np.float32)  # All weights exactly zero: softmax alone gives nan.
+  samples = stepfun.sample(None, t, logits, 4)
+  np.testing.assert_allclose(samples, [0.125, 0.375, 0.625, 0.875], rtol=1e-6)
+
+
 def test_sample_intervals_are_sorted_and_inside_the_domain():
   rng = np.random.default_rng(1)
   t, w = _random_step(rng, 10)
