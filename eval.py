@@ -25,7 +25,7 @@ def main(argv: list[str]) -> None:
   args = parser.parse_args(argv)
   config = configs.load_config(args.gin_configs, args.gin_bindings)
   split = cli.load_split(config, args.split)
-  model, params, step = cli.load_trained_model(config)
+  model, params, step = cli.load_trained_model(config, split)
   render_fn = train_utils.make_render_fn(model, params)
   result = evaluation.evaluate_split(render_fn, split, config.render_chunk_size,
                                      desc=f'eval {args.split}')

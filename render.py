@@ -1,10 +1,22 @@
-"""Renders a trained model: a split's views or a camera path, to PNG frames (and an mp4).
+"""Renders a trained model: a split's views or a camera path, sharp or with depth of field.
 
-  python render.py --gin_configs=configs/cpu.gin --split test --out renders/test
-  python render.py --gin_configs=configs/cpu.gin --path orbit --n_frames 60 --out renders/orbit
+  python render.py --gin_configs=configs/dof.gin --split test --out renders/test
+  python render.py --gin_configs=configs/dof.gin --focus 3.2 --aperture 0.1 --out renders/dof
+  python render.py --gin_configs=configs/dof.gin --focus 3.2 --aperture 0.1 --mc_samples 16 \\
+      --out renders/dof_mc16
+  python render.py --gin_configs=configs/dof.gin --sweep focus --aperture 0.15 --out renders/sweep
+  python render.py --gin_configs=configs/dof.gin --path orbit --n_frames 60 --out renders/orbit
 
-Frames are DIR/{index:03d}.png in view (or path) order; a path also gives DIR/video.mp4.
-DIR/timing.json holds seconds_per_image (after compilation), compile_seconds and rays_per_second.
+Focus depth F (depth of the in-focus plane along the optical axis) and aperture A (Gaussian: the
+per-axis standard deviation of the lens point; disk: the lens radius) are in the dataset's own
+world units (for a Blender scene, those of its transforms.json). With a model trained with a lens
+filter (configs/dof.gin) a depth-of-field image costs one evaluation per pixel; --mc_samples N
+instead averages N lens rays per pixel through the same model's sharp mode (any model).
+
+Frames are DIR/{index:03d}.png in view (or path, or sweep) order; a path or sweep also gives
+DIR/video.mp4, a sweep DIR/contact_sheet.png with the settings labelled. DIR/timing.json holds
+seconds_per_image (after compilation, reported apart as compile_seconds), rays_per_second and the
+machine.
 """
 
 import argparse
@@ -13,6 +25,7 @@ import os
 import platform
 import sys
 import time
+from typing import Callable
 
 import cv2
 import jax
@@ -22,44 +35,151 @@ from internal import camera_utils
 from internal import cli
 from internal import configs
 from internal import datasets
+from internal import filters
 from internal import image
+from internal import ipe_filters
 from internal import models
 from internal import train_utils
 
 
-def main(argv: list[str]) -> None:
+def parse_args(argv: list[str]) -> argparse.Namespace:
   parser = argparse.ArgumentParser(description=__doc__,
                                    formatter_class=argparse.RawDescriptionHelpFormatter)
   cli.add_gin_flags(parser)
   source = parser.add_mutually_exclusive_group()
-  source.add_argument('--split', default=None, help='render this split\'s views (default: test)')
+  source.add_argument('--split', default=None, help="render this split's views (default: test)")
   source.add_argument('--path', choices=['orbit'], default=None,
                       help='render a camera path around the training cameras')
-  parser.add_argument('--n_frames', type=int, default=60, help='frames of a --path')
+  parser.add_argument('--n_frames', type=int, default=60, help='frames of a --path or --sweep')
   parser.add_argument('--fps', type=int, default=24, help='frame rate of the mp4')
+  parser.add_argument('--focus', type=float, default=None,
+                      help='focus depth F, dataset units (default: the middle of the depth range)')
+  parser.add_argument('--focus_at', default=None, metavar='X,Y',
+                      help='focus on what the sharp model sees at pixel (X, Y) of the first view')
+  parser.add_argument('--aperture', type=float, default=0.0,
+                      help='aperture A, dataset units (for --sweep aperture: the largest)')
+  parser.add_argument('--aperture_shape', choices=ipe_filters.APERTURE_SHAPES, default=None,
+                      help="lens shape (default: the model's, else gaussian)")
+  parser.add_argument('--mc_samples', type=int, default=0,
+                      help='Monte Carlo baseline: average N lens rays per pixel (0: one evaluation)')
+  parser.add_argument('--sweep', choices=['focus', 'aperture'], default=None,
+                      help='render the first view over a range of focus depths or apertures')
+  parser.add_argument('--seed', type=int, default=0, help='seed of the Monte Carlo lens samples')
   parser.add_argument('--out', required=True, help='output folder')
   args = parser.parse_args(argv)
   if args.n_frames <= 0:
     raise cli.flag_error('--n_frames', f'must be positive, got {args.n_frames}')
+  if args.mc_samples < 0:
+    raise cli.flag_error('--mc_samples', f'must be >= 0, got {args.mc_samples}')
+  if not np.isfinite(args.aperture) or args.aperture < 0:
+    raise cli.flag_error('--aperture', f'must be finite and >= 0, got {args.aperture}')
+  if args.focus is not None and not (np.isfinite(args.focus) and args.focus > 0):
+    raise cli.flag_error('--focus', f'must be a positive depth, got {args.focus}')
+  if args.focus is not None and args.focus_at is not None:
+    raise cli.flag_error('--focus_at', 'give --focus or --focus_at, not both')
+  if args.sweep and args.path:
+    raise cli.flag_error('--sweep', 'sweeps render the first view of a split, not a --path')
+  if args.sweep == 'aperture' and args.aperture <= 0:
+    raise cli.flag_error('--aperture', 'an aperture sweep needs the largest aperture (> 0)')
+  return args
+
+
+def main(argv: list[str]) -> None:
+  args = parse_args(argv)
   config = configs.load_config(args.gin_configs, args.gin_bindings)
-  model, params, _ = cli.load_trained_model(config)
+  split = cli.load_split(config, 'train' if args.path else (args.split or 'test'))
+  model, params, _ = cli.load_trained_model(config, split)
+  lens = lens_filter(model, split, args)
+  views = path_rays(split, args.n_frames) if args.path else [
+      split.rays(i) for i in range(len(split.names))]
+  if args.sweep:
+    views = views[:1]
 
-  if args.path:
-    train = cli.load_split(config, 'train')
-    views = path_rays(train, args.n_frames)
-  else:
-    split = cli.load_split(config, args.split or 'test')
-    views = [split.rays(i) for i in range(len(split.names))]
+  sharp_fn = train_utils.make_render_fn(model, params)
+  focus = resolve_focus(args, split, views[0], sharp_fn, config.render_chunk_size)
+  settings = lens_settings(args, split, focus)
+  uses_lens = any(a > 0 for _, a in settings)
+  render_fn = sharp_fn
+  if uses_lens and args.mc_samples:
+    render_fn = train_utils.make_monte_carlo_render_fn(model, params, (lens,), args.mc_samples,
+                                                       args.seed)
+  elif uses_lens and lens not in model.filters:
+    raise cli.flag_error('--aperture', 'this model was trained without a lens filter (train '
+                         'with configs/dof.gin), so it cannot render depth of field in one '
+                         'evaluation; --mc_samples N renders the Monte Carlo baseline')
 
-  render_fn = train_utils.make_render_fn(model, params)
-  frames, timing = render_all(render_fn, views, config.render_chunk_size)
+  jobs = [(rays, f, a) for f, a in settings for rays in views]
+  frames, timing = render_all(render_fn, [with_lens(r, f, a, split) for r, f, a in jobs],
+                              config.render_chunk_size)
+  timing.update(focus=settings[0][0] if len(settings) == 1 else None,
+                aperture=settings[0][1] if len(settings) == 1 else None,
+                aperture_shape=lens.aperture_shape, mc_samples=args.mc_samples,
+                evaluations_per_pixel=max(1, args.mc_samples) if uses_lens else 1)
   os.makedirs(args.out, exist_ok=True)
   for index, frame in enumerate(frames):
     write_png(os.path.join(args.out, f'{index:03d}.png'), frame)
-  if args.path:
+  if args.path or args.sweep:
     write_mp4(os.path.join(args.out, 'video.mp4'), frames, args.fps)
+  if args.sweep:
+    labels = [f'F={f:.2f} A={a:.3f}' for f, a in settings]
+    write_png(os.path.join(args.out, 'contact_sheet.png'), contact_sheet(frames, labels))
   cli.write_text_atomic(os.path.join(args.out, 'timing.json'), json.dumps(timing, indent=2) + '\n')
   print(f'{len(frames)} frames -> {args.out} ({timing["seconds_per_image"]:.3f} s/image)')
+
+
+def lens_filter(model: models.Model, split: datasets.SceneSplit,
+                args: argparse.Namespace) -> filters.LensFilter:
+  """The model's lens filter if it has one (its shape must match the flag), else a new one."""
+  own = [f for f in model.filters if isinstance(f, filters.LensFilter)]
+  if own:
+    if args.aperture_shape and args.aperture_shape != own[0].aperture_shape and not args.mc_samples:
+      raise cli.flag_error('--aperture_shape', f'the model was trained with a '
+                           f'{own[0].aperture_shape} aperture, not {args.aperture_shape}; '
+                           'use --mc_samples N for other shapes')
+    if not args.aperture_shape or args.aperture_shape == own[0].aperture_shape:
+      return own[0]
+  shape = args.aperture_shape or 'gaussian'
+  return filters.LensFilter(aperture_shape=shape).with_scene(split.near, split.far,
+                                                             split.world_scale)
+
+
+def resolve_focus(args, split: datasets.SceneSplit, first_view: camera_utils.Rays,
+                  sharp_fn, chunk_size: int) -> float:
+  """The focus depth F in dataset units: --focus, the depth under --focus_at, or mid-range."""
+  if args.focus is not None:
+    return args.focus
+  if args.focus_at is None:
+    return 0.5 * (split.near + split.far) / split.world_scale
+  try:
+    x, y = (int(v) for v in args.focus_at.split(','))
+  except ValueError:
+    raise cli.flag_error('--focus_at', f'expected X,Y pixel coordinates, got {args.focus_at!r}')
+  height, width = first_view.origins.shape[:2]
+  if not (0 <= x < width and 0 <= y < height):
+    raise cli.flag_error('--focus_at', f'pixel ({x}, {y}) is outside the {width}x{height} image')
+  pixel = jax.tree_util.tree_map(lambda v: v[y:y + 1, x:x + 1], first_view)
+  mid_range = 0.5 * (split.near + split.far) / split.world_scale
+  sharp = with_lens(pixel, mid_range, 0.0, split)
+  depth = float(models.render_image(sharp_fn, sharp, chunk_size)['depth'][0, 0])
+  return depth / split.world_scale
+
+
+def lens_settings(args, split: datasets.SceneSplit, focus: float) -> list[tuple[float, float]]:
+  """The (F, A) of each frame, dataset units."""
+  if args.sweep == 'focus':
+    near, far = split.near / split.world_scale, split.far / split.world_scale
+    # Even steps in disparity, where the blur changes evenly.
+    return [(1 / d, args.aperture) for d in np.linspace(1 / near, 1 / far, args.n_frames)]
+  if args.sweep == 'aperture':
+    return [(focus, a) for a in np.linspace(0, args.aperture, args.n_frames)]
+  return [(focus, args.aperture)]
+
+
+def with_lens(rays: camera_utils.Rays, focus: float, aperture: float,
+              split: datasets.SceneSplit) -> camera_utils.Rays:
+  """Rays carrying the lens setting (F, A), converted from dataset to scene units."""
+  value = np.array([focus, aperture], np.float32) * split.world_scale
+  return rays.replace(lens=np.broadcast_to(value, rays.near.shape[:-1] + (2,)))
 
 
 def path_rays(train: datasets.SceneSplit, n_frames: int) -> list[camera_utils.Rays]:
@@ -70,26 +190,42 @@ def path_rays(train: datasets.SceneSplit, n_frames: int) -> list[camera_utils.Ra
                                   train.far) for pose in poses]
 
 
-def render_all(render_fn, views: list[camera_utils.Rays], chunk_size: int
-               ) -> tuple[list[np.ndarray], dict]:
-  """Renders every view to uint8 sRGB; times the first (compiling) call apart from the rest."""
+def render_all(render_fn: Callable, views: list[camera_utils.Rays],
+               chunk_size: int) -> tuple[list[np.ndarray], dict]:
+  """Renders every view to uint8 sRGB, timing each; the first call's excess is compilation."""
   frames, seconds = [], []
   for rays in views:
     start = time.perf_counter()
     out = models.render_image(render_fn, rays, chunk_size)
     seconds.append(time.perf_counter() - start)
     frames.append(image.quantize_srgb(out['rgb']))
-  # The first image also compiled the renderer: its excess over the others is compile time.
   steady = seconds[1:] or seconds
   per_image = float(np.median(steady))
   num_rays = views[0].origins.shape[0] * views[0].origins.shape[1]
   timing = {'seconds_per_image': per_image, 'compile_seconds': max(0.0, seconds[0] - per_image),
             'rays_per_second': num_rays / per_image, 'images': len(views),
-            'image_size': list(views[0].origins.shape[:2]),
-            'machine': f'{platform.processor() or platform.machine()}, '
-                       f'{os.cpu_count()} cores, jax {jax.__version__} on '
-                       f'{jax.devices()[0].platform}'}
+            'image_size': list(views[0].origins.shape[:2]), 'machine': machine_name()}
   return frames, timing
+
+
+def machine_name() -> str:
+  return (f'{platform.processor() or platform.machine()}, {os.cpu_count()} cores, '
+          f'jax {jax.__version__} on {jax.devices()[0].platform}')
+
+
+def contact_sheet(frames: list[np.ndarray], labels: list[str], columns: int = 6,
+                  scale: int = 3) -> np.ndarray:
+  """The frames in a grid, upscaled (nearest) and labelled underneath, as one uint8 image."""
+  tiles = []
+  for frame, label in zip(frames, labels):
+    big = cv2.resize(frame, None, fx=scale, fy=scale, interpolation=cv2.INTER_NEAREST)
+    strip = np.full((18, big.shape[1], 3), 255, np.uint8)
+    cv2.putText(strip, label, (3, 13), cv2.FONT_HERSHEY_SIMPLEX, 0.38, (0, 0, 0), 1, cv2.LINE_AA)
+    tiles.append(np.concatenate([big, strip], axis=0))
+  blank = np.full_like(tiles[0], 255)
+  tiles += [blank] * (-len(tiles) % columns)
+  rows = [np.concatenate(tiles[i:i + columns], axis=1) for i in range(0, len(tiles), columns)]
+  return np.concatenate(rows, axis=0)
 
 
 def write_png(path: str, frame: np.ndarray) -> None:

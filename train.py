@@ -34,9 +34,8 @@ def main(argv: list[str]) -> None:
   test_split = cli.load_split(config, 'test') if config.eval_every else None
 
   mesh = train_utils.make_mesh()
-  model = train_utils.construct_model(config)
-  state = train_utils.create_train_state(
-      model, config, train_utils.example_rays(config.batch_size // mesh.size), mesh)
+  model = train_utils.construct_model(config, train_split)
+  state = train_utils.create_train_state(model, config, mesh)
   manager = checkpoints.open_manager(config.checkpoint_dir, config.max_checkpoints_to_keep)
   restored = checkpoints.restore_latest(manager, state)
   if restored is not None:

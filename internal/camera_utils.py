@@ -43,6 +43,12 @@ class Rays:
     radii: [..., 1] radius at t = 1 of the cone covering the pixel (2/sqrt(12) * pixel size).
     near: [..., 1] depth where rendering starts.
     far: [..., 1] depth where rendering stops.
+    cam_rotation: [..., 3, 3] camera-to-world rotation R of the ray's camera (its columns are the
+      camera's x, y, z axes in world coordinates): the lens plane and the motion frame.
+    lens: [..., 2] thin-lens parameters (F, A) in scene units, or None where no lens filter is
+      used (internal/filters.py).
+    motion: [..., 6] camera twist per exposure xi = (omega, v), camera frame, or None where no
+      motion filter is used.
   """
   origins: Array
   directions: Array
@@ -50,6 +56,9 @@ class Rays:
   radii: Array
   near: Array
   far: Array
+  cam_rotation: Array | None = None
+  lens: Array | None = None
+  motion: Array | None = None
 
 
 def intrinsic_matrix(fx: float, fy: float, cx: float, cy: float) -> np.ndarray:
@@ -151,7 +160,8 @@ def pixel_rays(
       viewdirs=f32(directions / np.linalg.norm(directions, axis=-1, keepdims=True)),
       radii=f32(radii),
       near=f32(np.full(shape + (1,), near)),
-      far=f32(np.full(shape + (1,), far)))
+      far=f32(np.full(shape + (1,), far)),
+      cam_rotation=f32(np.broadcast_to(rotation, shape + (3, 3))))
 
 
 def project_points(

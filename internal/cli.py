@@ -34,13 +34,15 @@ def load_split(config: configs.Config, split: str) -> datasets.SceneSplit:
       far=config.far, normalize_poses=config.normalize_poses)
 
 
-def load_trained_model(config: configs.Config) -> tuple[models.Model, dict, int]:
-  """The model, its parameters and step from the newest checkpoint in config.checkpoint_dir."""
+def load_trained_model(config: configs.Config, split: datasets.SceneSplit
+                       ) -> tuple[models.Model, dict, int]:
+  """The model (filters bound to the split's scene), its parameters and step, from the newest
+  checkpoint in config.checkpoint_dir."""
   if config.checkpoint_dir is None or not os.path.isdir(config.checkpoint_dir):
     raise flag_error('Config.checkpoint_dir', f'{config.checkpoint_dir!r} is not a folder')
   mesh = train_utils.make_mesh()
-  model = train_utils.construct_model(config)
-  template = train_utils.create_train_state(model, config, train_utils.example_rays(1), mesh)
+  model = train_utils.construct_model(config, split)
+  template = train_utils.create_train_state(model, config, mesh)
   manager = checkpoints.open_manager(config.checkpoint_dir, config.max_checkpoints_to_keep)
   state = checkpoints.restore_latest(manager, template)
   manager.close()

@@ -36,7 +36,9 @@ class Config:
       linear warm-up from 0.
     adam_beta1, adam_beta2, adam_eps: Adam's constants.
     grad_max_norm: clip the global gradient norm to this (0 disables).
-    data_loss_space: 'srgb' or 'linear': where the colour MSE is taken.
+    data_loss: 'mse' (plain L2) or 'filtered_mle' (the filtered maximum-likelihood loss of
+      DESIGN.md section 2, in linear RGB: what filtered models train with).
+    data_loss_space: 'srgb' or 'linear': where the 'mse' loss is taken.
     interlevel_loss_mult, distortion_loss_mult: weights of the proposal and distortion losses.
     seed: seeds parameter init, ray batches and jitter (the same seed repeats a run exactly).
     print_every: steps between metrics lines (progress bar, metrics.jsonl).
@@ -62,6 +64,7 @@ class Config:
   adam_beta2: float = 0.999
   adam_eps: float = 1e-6
   grad_max_norm: float = 0.001
+  data_loss: str = 'mse'
   data_loss_space: str = 'srgb'
   interlevel_loss_mult: float = 1.0
   distortion_loss_mult: float = 0.01
@@ -114,6 +117,8 @@ def _validate(config: Config) -> None:
       fail(field, f'must be positive, got {getattr(config, field)}')
   if not (config.lr_init > 0 and config.lr_final > 0):
     fail('lr_init', 'learning rates must be positive')
+  if config.data_loss not in ('mse', 'filtered_mle'):
+    fail('data_loss', f'{config.data_loss!r} is not "mse" or "filtered_mle"')
   if config.data_loss_space not in ('srgb', 'linear'):
     fail('data_loss_space', f'{config.data_loss_space!r} is not "srgb" or "linear"')
   if len(config.background) != 3:

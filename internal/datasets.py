@@ -220,7 +220,7 @@ def _near_far(
   return near, far
 
 
-def _read_image(path: str, background_linear: np.ndarray) -> np.ndarray:
+def read_image(path: str, background_linear: np.ndarray) -> np.ndarray:
   """Reads an sRGB image file as linear RGB [H, W, 3] float32, alpha composited."""
   if not os.path.isfile(path):
     raise FilteredNerfError(f'{path}: image file does not exist')
@@ -245,9 +245,9 @@ def _read_image(path: str, background_linear: np.ndarray) -> np.ndarray:
   return np.ascontiguousarray(linear, dtype=np.float32)
 
 
-def _read_images(paths: list[str], split: str, background_linear: np.ndarray) -> np.ndarray:
+def read_images(paths: list[str], split: str, background_linear: np.ndarray) -> np.ndarray:
   """Reads same-sized images into [N, H, W, 3], naming both files when two sizes differ."""
-  images = [_read_image(path, background_linear) for path in paths]
+  images = [read_image(path, background_linear) for path in paths]
   for path, image in zip(paths, images):
     if image.shape != images[0].shape:
       (h0, w0), (h, w) = images[0].shape[:2], image.shape[:2]
@@ -342,7 +342,7 @@ def _blender_intrinsics(meta: dict, path: str, width: int, height: int) -> np.nd
 def _load_blender(
     data_dir: str, split: str, factor: int, background_linear: np.ndarray) -> _Views:
   meta, path, names, camtoworlds = _blender_frames(data_dir, split)
-  images = _read_images(
+  images = read_images(
       [os.path.join(data_dir, name) for name in names], split, background_linear)
   intrinsics = np.tile(_blender_intrinsics(meta, path, images.shape[2], images.shape[1]),
                        (len(names), 1))
@@ -431,7 +431,7 @@ def _load_colmap(
     if not os.path.isfile(path):
       raise FilteredNerfError(
           f'{path}: image {name!r} of {os.path.join(sparse_dir, "images.bin")} is missing on disk')
-  images = _read_images(paths, split, background_linear)
+  images = read_images(paths, split, background_linear)
   split_intrinsics = np.stack([intrinsics[name] for name in chosen])
   height, width = images.shape[1:3]
   camera_sizes = np.array([sizes[name] for name in chosen], np.float64)  # [N, 2] (W, H).
@@ -451,3 +451,33 @@ def _load_colmap(
       intrinsics=split_intrinsics,
       distortion=split_distortion if np.any(split_distortion) else None,
       names=tuple(chosen), all_camtoworlds=np.stack([camtoworlds[name] for name in names]))
+
+
+GROUND_TRUTH_FILE = os.path.join('gt', 'settings.json')
+
+
+def ground_truth_settings(data_dir: str) -> list[dict]:
+  """The filtered ground-truth settings of a synthetic scene (gt/settings.json), in file order.
+
+  Each is a dict with at least 'name', 'kind' ('thinlens_disk', 'gaussian_aperture' or 'motion'),
+  'image_dir' and the kind's parameters ('F', 'A' in dataset units; 'xi' for motion), as
+  scripts/make_synthetic_scene.py writes them.
+  """
+  path = os.path.join(data_dir, GROUND_TRUTH_FILE)
+  meta = _read_json(path)
+  settings = meta.get('settings') if isinstance(meta, dict) else None
+  if not isinstance(settings, list):
+    raise FilteredNerfError(f'{path}: missing list field "settings"')
+  for i, setting in enumerate(settings):
+    for field in ('name', 'kind', 'image_dir'):
+      if not isinstance(setting, dict) or field not in setting:
+        raise FilteredNerfError(f'{path}: settings[{i}] has no field "{field}"')
+  return settings
+
+
+def load_ground_truth(data_dir: str, setting: dict, num_views: int,
+                      background: tuple[float, float, float]) -> np.ndarray:
+  """The ground-truth images [N, H, W, 3] (linear RGB, composited) of a setting's test views."""
+  paths = [os.path.join(data_dir, setting['image_dir'], f'r_{i:03d}.png') for i in range(num_views)]
+  background_linear = image_lib.srgb_to_linear(np.asarray(background, np.float32))
+  return read_images(paths, setting['name'], background_linear)

@@ -79,6 +79,8 @@ def ssim(image: np.ndarray, reference: np.ndarray) -> float:
   ssim_map = ((2 * mu_a * mu_b + c1) * (2 * cov + c2)) / (
       (mu_a**2 + mu_b**2 + c1) * (var_a + var_b + c2))
   crop = 5  # Half the window: border windows would read reflected pixels.
+  if min(ssim_map.shape[:2]) <= 2 * crop:  # Images under 11 pixels: every window is partial.
+    return float(np.mean(ssim_map))
   return float(np.mean(ssim_map[crop:-crop, crop:-crop]))
 
 

@@ -20,6 +20,30 @@ def rgb_loss(rendered: jax.Array, target: jax.Array, space: str) -> jax.Array:
   return jnp.mean((rendered - target)**2)
 
 
+def filtered_mle_loss(rendered: jax.Array, target: jax.Array, min_rendered: float = 1e-6
+                      ) -> jax.Array:
+  """The filtered maximum-likelihood loss of DESIGN.md section 2, over a batch.
+
+  `mean(-gt * log(pred)) / mean(gt) + log(mean(pred)) + (mean(pred) - mean(gt))^2`, means over
+  rays and channels, `pred` rendered at the kernel-perturbed rays. The first two terms are the
+  negative log-likelihood of the samples under `pred` read as a density (optimum: pred
+  proportional to the normalised convolution gt * k); the third pins the overall scale.
+
+  Args:
+    rendered: [B, 3] linear RGB at the perturbed rays.
+    target: [B, 3] linear RGB of the unperturbed training pixels (non-negative).
+    min_rendered: `pred` is clipped from below before the log.
+
+  Returns:
+    A scalar; finite for an all-black batch (its mean is never divided by).
+  """
+  pred = jnp.maximum(rendered, min_rendered)
+  gt_mean = jnp.mean(target)
+  pred_mean = jnp.mean(pred)
+  nll = jnp.mean(-target * jnp.log(pred)) / jnp.maximum(gt_mean, min_rendered)
+  return nll + jnp.log(pred_mean) + (pred_mean - gt_mean)**2
+
+
 def interlevel_loss(renderings: list[dict[str, jax.Array]]) -> jax.Array:
   """Proposal supervision: each proposal histogram must bound the NeRF's weights from above.
 

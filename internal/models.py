@@ -48,14 +48,16 @@ class MLP(nn.Module):
 
   @nn.compact
   def __call__(
-      self, means: jax.Array, covs: jax.Array, viewdirs: jax.Array | None
-  ) -> tuple[jax.Array, jax.Array | None]:
+      self, means: jax.Array, covs: jax.Array, viewdirs: jax.Array | None,
+      conditioning: jax.Array | None = None) -> tuple[jax.Array, jax.Array | None]:
     """Evaluates the field.
 
     Args:
       means: [N, 3] Gaussian means (contracted for unbounded scenes).
       covs: [N, 3, 3] their covariances.
       viewdirs: [N, 3] unit view directions (unused if `disable_rgb` or not `use_viewdirs`).
+      conditioning: [N, C] filter-parameter features appended to the encoding, or None (no
+        filters: no extra inputs, parameters or FLOPs).
 
     Returns:
       density [N] (per unit world length, >= 0) and linear rgb [N, 3] in [-pad, 1 + pad],
@@ -64,6 +66,8 @@ class MLP(nn.Module):
     dense = lambda width: nn.Dense(width, kernel_init=nn.initializers.he_uniform())
     mean_b, var_b = coord.lift_and_diagonalize(means, covs, coord.identity_basis())
     x = coord.integrated_pos_enc(mean_b, var_b, self.min_deg_point, self.max_deg_point)
+    if conditioning is not None:
+      x = jnp.concatenate([x, conditioning], axis=-1)
     inputs = x
     for i in range(self.net_depth):
       x = nn.relu(dense(self.net_width)(x))
@@ -112,6 +116,9 @@ class Model(nn.Module):
     single_jitter: one jitter per ray (instead of per interval) when sampling.
     background: linear-RGB background behind the far plane; the dataset composites over the same
       colour (given in sRGB, as configs state colours).
+    filters: the kernels the model is conditioned on (internal/filters.py), bound to the scene;
+      each adds its covariance to every sample and its features to every MLP's input, and reads
+      its parameters from the rays.
   """
   num_prop_samples: int = 64
   num_nerf_samples: int = 32
@@ -123,6 +130,7 @@ class Model(nn.Module):
   stop_level_grad: bool = True
   single_jitter: bool = True
   background: tuple[float, float, float] = (1.0, 1.0, 1.0)
+  filters: tuple = ()
 
   @nn.compact
   def __call__(
@@ -173,12 +181,20 @@ class Model(nn.Module):
 
   def _evaluate(self, mlp, rays, tdist):
     """Density [R, S] and rgb [R, S, 3] (or None) of the Gaussians of the intervals `tdist`."""
-    means, covs = render.cast_rays(tdist, rays.origins, rays.directions, rays.radii)
+    means, covs, t_mean, t_var = render.cast_rays(tdist, rays.origins, rays.directions,
+                                                  rays.radii)
+    for f in self.filters:
+      covs = covs + f.covariance(rays, t_mean, t_var, means)
     if self.contract_scene:
       means, covs = coord.track_linearize(coord.contract, means, covs)
     num_rays, num_samples = means.shape[:2]
-    viewdirs = jnp.broadcast_to(rays.viewdirs[:, None, :], means.shape).reshape(-1, 3)
-    density, rgb = mlp(means.reshape(-1, 3), covs.reshape(-1, 3, 3), viewdirs)
+    per_sample = lambda x: jnp.broadcast_to(
+        x[:, None, :], (num_rays, num_samples, x.shape[-1])).reshape(num_rays * num_samples, -1)
+    conditioning = None
+    if self.filters:
+      conditioning = per_sample(jnp.concatenate([f.features(rays) for f in self.filters], -1))
+    density, rgb = mlp(means.reshape(-1, 3), covs.reshape(-1, 3, 3), per_sample(rays.viewdirs),
+                       conditioning)
     density = density.reshape(num_rays, num_samples)
     rgb = None if rgb is None else rgb.reshape(num_rays, num_samples, 3)
     return density, rgb

@@ -59,7 +59,7 @@ def lift_gaussian(
 
 def cast_rays(
     tdist: jax.Array, origins: jax.Array, directions: jax.Array, radii: jax.Array
-) -> tuple[jax.Array, jax.Array]:
+) -> tuple[jax.Array, jax.Array, jax.Array, jax.Array]:
   """World-space Gaussians of the sections of each ray's cone.
 
   Args:
@@ -68,11 +68,12 @@ def cast_rays(
     radii: [..., 1] cone radius at t = 1.
 
   Returns:
-    means [..., S, 3], covs [..., S, 3, 3] in world space.
+    means [..., S, 3], covs [..., S, 3, 3] in world space, and the sections' mean depths t_mean
+    and depth variances t_var [..., S] (which filters' covariances depend on).
   """
   t_mean, t_var, r_var = conical_frustum_moments(tdist[..., :-1], tdist[..., 1:])
   means, covs = lift_gaussian(directions, t_mean, t_var, r_var * radii**2)
-  return means + origins[..., None, :], covs
+  return means + origins[..., None, :], covs, t_mean, t_var
 
 
 def compute_alpha_weights(

@@ -10,6 +10,25 @@ Notation (DESIGN.md section 4):
     multiplies T0 on the right it acts in the camera frame: a pure translation twist (0, v)
     moves the camera centre by s R v in world coordinates.
   - theta = |omega| is the rotation angle.
+  - R, c (`rotation` [..., 3, 3], `centre` [..., 3]): the rotation and centre of T0. A world point
+    X has camera-frame coordinates p = R^T (X - c); a camera-frame point p is the world point
+    T0 p = R p + c.
+
+The motion-blur filter (DESIGN.md section 4), linearised:
+  - Fix a pixel and a camera-frame point p on its ray (the ray's camera-frame coordinates do not
+    change while the camera moves). At exposure time s that ray, cast from the moved camera T(s),
+    passes through the WORLD point T(s) p = T0 exp(s xi^) p = T0 (p + s (omega x p + v) + O(s^2)):
+    the world point the pixel sees at p moves by s R (omega x p + v) = s R J(p) xi, with the
+    point Jacobian J(p) = [-[p]_x, I] [3, 6]. (Equivalently the world is fixed and its camera-frame
+    coordinates move the opposite way, by -s J(p) xi: the pixel sees what lies at p + s J(p) xi.)
+  - Over s uniform in [-1/2, 1/2] (variance 1/12) that displacement has covariance
+    (1/12) R J(p) xi xi^T J(p)^T R^T (rank one); for a Gaussian prior over twists with
+    covariance S [6, 6] it is R J(p) S J(p)^T R^T. It is added to each sample's world-space
+    Gaussian, with p the sample's mean in the camera frame. Its relative error against the exact
+    exponential grows like theta^2: ~5% at theta = 1 rad per exposure, 10% near 1.35 rad
+    (tests/test_se3_blur.py measures it).
+  - Training moves rays with the exact exponential instead (`move_rays`), and the MLPs receive
+    the twist through `encode_motion`.
 
 Everything here is a pure function of arrays (jax.numpy; numpy inputs work too), batched over
 leading dimensions, and safe to differentiate at the zero twist: near theta = 0 the closed forms
@@ -17,11 +36,17 @@ are replaced by Taylor series under `jnp.where`, and the discarded branch is fed
 its gradient is finite too.
 """
 
+import jax
 import jax.numpy as jnp
 
 # Below this value of theta^2 the Taylor series (to theta^6) replace the closed forms. Their
 # truncation error is below 1e-13 there, and the closed forms lose no precision above it.
 _TAYLOR_THETA2 = 1e-2
+
+# Variance of the exposure time s ~ U[-1/2, 1/2].
+_EXPOSURE_TIME_VARIANCE = 1.0 / 12.0
+
+_EPS = jnp.finfo(jnp.float32).eps
 
 
 def skew(w: jnp.ndarray) -> jnp.ndarray:
@@ -235,3 +260,155 @@ def apply_camera_motion(camtoworld: jnp.ndarray, xi: jnp.ndarray,
         jnp.array([0.0, 0.0, 0.0, 1.0], dtype=moved.dtype), moved.shape[:-2] + (1, 4))
     moved = jnp.concatenate([moved, bottom], axis=-2)
   return moved
+
+
+def point_jacobian(p: jax.Array) -> jax.Array:
+  """J(p) = [-[p]_x, I]: the first-order motion of what a pixel sees at camera-frame point p.
+
+  The world is fixed and the camera moves, T(s) = T0 exp(s xi^). A pixel's ray keeps its
+  camera-frame coordinates, so the world point its ray passes through at camera-frame point p is
+  T(s) p = T0 (p + s J(p) xi + O(s^2)), since exp(s xi^) p = p + s (omega x p + v) + O(s^2) and
+  omega x p = -[p]_x omega. In world coordinates that point moves by s R J(p) xi (R the rotation
+  of T0); it is the spread of this displacement over the exposure that blurs the pixel.
+
+  Args:
+    p: [..., 3] points in the camera frame (OpenGL axes), world units.
+
+  Returns:
+    [..., 3, 6] Jacobians d(exp(s xi^) p)/d(s xi) at s = 0, columns ordered (omega, v) like xi:
+    the first three in world units per radian, the last three dimensionless.
+  """
+  p = jnp.asarray(p)
+  eye = jnp.broadcast_to(jnp.eye(3, dtype=p.dtype), p.shape[:-1] + (3, 3))
+  return jnp.concatenate([-skew(p), eye], axis=-1)
+
+
+def world_to_camera_points(points_world: jax.Array, rotation: jax.Array,
+                           centre: jax.Array) -> jax.Array:
+  """Camera-frame coordinates p = R^T (X - c) of world points X.
+
+  Args:
+    points_world: [..., S, 3] world points X (e.g. the means of a ray's samples), world units.
+    rotation: [..., 3, 3] camera-to-world rotations R of T0.
+    centre: [..., 3] camera centres c of T0, world units.
+
+  Returns:
+    [..., S, 3] points in the camera frame (OpenGL axes: x right, y up, looking down -z).
+  """
+  offsets = jnp.asarray(points_world) - jnp.asarray(centre)[..., None, :]
+  return jnp.einsum('...ji,...sj->...si', rotation, offsets)
+
+
+def constant_velocity_twist_covariance(xi: jax.Array) -> jax.Array:
+  """Second moment S = xi xi^T / 12 of the twist s xi over the exposure (s ~ U[-1/2, 1/2]).
+
+  Args:
+    xi: [..., 6] twists (omega, v), camera frame, rotation first (radians and world units per
+      exposure).
+
+  Returns:
+    [..., 6, 6] symmetric positive semi-definite, rank one (zero for xi = 0).
+  """
+  xi = jnp.asarray(xi)
+  return _EXPOSURE_TIME_VARIANCE * xi[..., :, None] * xi[..., None, :]
+
+
+def motion_covariance(p_cam: jax.Array, rotation: jax.Array,
+                      twist_cov: jax.Array) -> jax.Array:
+  """World-space covariance that camera motion adds to each sample: R J(p) S J(p)^T R^T.
+
+  The linearised spread of the world point that the pixel sees at the sample's camera-frame
+  mean p (see `point_jacobian`). Add it to the sample's frustum covariance (`render.cast_rays`)
+  before contraction and IPE, like the lens covariance. Accurate while theta is small: against
+  the exact exponential its relative error grows like theta^2 (about 5% at theta = 1 radian per
+  exposure for a constant-velocity twist).
+
+  Args:
+    p_cam: [..., S, 3] sample means in the camera frame of T0 (`world_to_camera_points`),
+      world units.
+    rotation: [..., 3, 3] camera-to-world rotations R of T0.
+    twist_cov: [..., 6, 6] second moment S of the exposure's twist s xi, camera frame, rotation
+      first (`constant_velocity_twist_covariance`, or a Gaussian prior's covariance); symmetric
+      positive semi-definite.
+
+  Returns:
+    [..., S, 3, 3] symmetric positive semi-definite, world units squared.
+  """
+  jac = point_jacobian(p_cam)  # [..., S, 3, 6]
+  world_jac = jnp.einsum('...ij,...sjk->...sik', rotation, jac)  # R J(p), [..., S, 3, 6].
+  cov = jnp.einsum('...sik,...kl,...sjl->...sij', world_jac, twist_cov, world_jac)
+  return 0.5 * (cov + jnp.swapaxes(cov, -1, -2))  # Exactly symmetric despite rounding.
+
+
+def move_rays(origins: jax.Array, directions: jax.Array, rotation: jax.Array, xi: jax.Array,
+              s: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
+  """The same pixels' rays cast from the moved camera T(s) = T0 exp(s xi^) (exact exponential).
+
+  With exp(s xi^) = [[R_m, t_m], [0, 1]], the moved camera has rotation R' = R R_m and centre
+  c' = c + R t_m. A pixel's ray keeps its camera-frame direction R^T d, so in world space
+  d' = R' R^T d = d + R (R_m - I) R^T d: its camera-frame z stays -1 in the moved camera's frame
+  (t stays depth), and it is exactly d when s xi = 0.
+
+  The origins are taken to be the camera centre c (chief rays): they move to c' = o + R t_m. For
+  rays whose origin is off the centre (e.g. after a lens perturbation, o = c + a), move the chief
+  ray first and perturb it with the moved camera's lens axes (the columns of R R_m) afterwards;
+  moving the lens-perturbed ray here would neglect the rotation of a, (R R_m R^T - I) a.
+
+  Args:
+    origins: [..., 3] chief-ray origins, the camera centre c of T0, world units.
+    directions: [..., 3] chief-ray directions d (camera-frame z = -1, unnormalised), world space.
+    rotation: [..., 3, 3] camera-to-world rotations R of T0.
+    xi: [..., 6] twists (omega, v), camera frame, rotation first (radians and world units per
+      exposure).
+    s: [..., 1] exposure times, usually in [-1/2, 1/2].
+
+  Returns:
+    origins c' [..., 3], directions d' [..., 3] (camera-frame z = -1 in the moved frame) and
+    unit viewdirs d'/|d'| [..., 3], world space, broadcast over the inputs' leading dimensions.
+  """
+  origins, directions, rotation, xi = (jnp.asarray(x) for x in (origins, directions, rotation,
+                                                                xi))
+  s = jnp.asarray(s, dtype=xi.dtype)
+  motion = se3_exp(s * xi)  # [..., 4, 4]
+  delta_rot = motion[..., :3, :3] - jnp.eye(3, dtype=motion.dtype)  # Exactly 0 at s xi = 0.
+  d_cam = jnp.einsum('...ji,...j->...i', rotation, directions)  # R^T d.
+  new_origins = origins + jnp.einsum('...ij,...j->...i', rotation, motion[..., :3, 3])
+  new_directions = directions + jnp.einsum(
+      '...ij,...jk,...k->...i', rotation, delta_rot, d_cam)
+  norm = jnp.sqrt(jnp.maximum(_EPS**2, jnp.sum(new_directions**2, axis=-1, keepdims=True)))
+  return new_origins, new_directions, new_directions / norm
+
+
+def encode_motion(xi: jax.Array, rotation_scale: float, translation_scale: float) -> jax.Array:
+  """MLP conditioning features for the exposure's twist: asinh(omega / rs), asinh(v / ts).
+
+  The twist is already in the camera frame, so the features describe the blur relative to the
+  camera and one model serves every camera (the same motion of any camera gives the same
+  features). Each component is divided by a typical magnitude (radians for omega, world units
+  for v, e.g. the prior's standard deviations), so typical twists map to about unit range, and
+  compressed with asinh: linear near zero (asinh(x) = x - x^3/6 + ...), logarithmic for large
+  values (asinh(x) ~ sign(x) log(2|x|)), odd, strictly increasing, with slope 1/sqrt(1 + x^2), so
+  every finite twist gives finite features and gradients (a twist of 1e6 with scale 1e-3 gives
+  about 21.4). Zero twist, i.e. no motion blur, gives exactly zero features.
+
+  The blur of xi and -xi is the same (s is symmetric about 0), but their features differ; the
+  model learns that symmetry from a prior that is itself symmetric under xi -> -xi.
+
+  Args:
+    xi: [..., 6] twists (omega, v), camera frame, rotation first (radians and world units per
+      exposure).
+    rotation_scale: typical |omega| component, radians per exposure, > 0.
+    translation_scale: typical |v| component, world units per exposure, > 0.
+
+  Returns:
+    [..., 6] features, feature i a function of xi_i only.
+
+  Raises:
+    ValueError: for a non-positive scale.
+  """
+  if not (rotation_scale > 0 and translation_scale > 0):
+    raise ValueError('encode_motion needs positive scales, got rotation_scale='
+                     f'{rotation_scale}, translation_scale={translation_scale}.')
+  xi = jnp.asarray(xi)
+  inv_scale = jnp.array([1 / rotation_scale] * 3 + [1 / translation_scale] * 3, dtype=xi.dtype)
+  return jnp.arcsinh(xi * inv_scale)

@@ -18,6 +18,7 @@ from internal import camera_utils
 from internal import configs
 from internal import datasets
 from internal import errors
+from internal import filters as filters_lib
 from internal import image
 from internal import losses
 from internal import models
@@ -63,12 +64,11 @@ def make_mesh(devices: list[jax.Device] | None = None) -> Mesh:
   return Mesh(np.array(jax.devices() if devices is None else devices), ('data',))
 
 
-def create_train_state(
-    model: models.Model, config: configs.Config, example_rays: camera_utils.Rays,
-    mesh: Mesh) -> TrainState:
+def create_train_state(model: models.Model, config: configs.Config, mesh: Mesh) -> TrainState:
   """Initialises parameters and optimiser state from config.seed, replicated over the mesh."""
   init_rng = jax.random.PRNGKey(config.seed)
-  params = jax.jit(lambda r, x: model.init(r, None, x, 1.0))(init_rng, example_rays)['params']
+  params = jax.jit(lambda r, x: model.init(r, None, x, 1.0))(
+      init_rng, example_rays(1, model))['params']
   state = TrainState(step=jnp.zeros((), jnp.int32), params=params,
                      opt_state=create_optimizer(config).init(params),
                      skipped_steps=jnp.zeros((), jnp.int32))
@@ -88,7 +88,9 @@ class RayBatcher:
           f'Config.batch_size: {batch_size} is not divisible by the {mesh.size} devices')
     rays = split.all_rays()
     num_pixels = split.images.shape[0] * split.height * split.width
-    self._rays = jax.tree_util.tree_map(lambda x: np.asarray(x).reshape(num_pixels, -1), rays)
+    leading = rays.origins.ndim - 1  # [N, H, W] -> [N*H*W], keeping each leaf's trailing dims.
+    self._rays = jax.tree_util.tree_map(
+        lambda x: np.asarray(x).reshape((num_pixels,) + x.shape[leading:]), rays)
     self._rgb = split.images.reshape(num_pixels, 3)
     self._batch_size, self._seed = batch_size, seed
     self._sharding = NamedSharding(mesh, PartitionSpec('data'))
@@ -105,11 +107,30 @@ def _all_finite(tree) -> jax.Array:
   return jnp.all(jnp.array([jnp.all(jnp.isfinite(x)) for x in leaves]))
 
 
+def apply_filter_kernels(model: models.Model, rng: jax.Array, rays: camera_utils.Rays
+                         ) -> camera_utils.Rays:
+  """Training rays x∘v: per ray, each filter's parameters from its prior, then a kernel sample."""
+  key_params, key_perturb = jax.random.split(rng)
+  for i, f in enumerate(model.filters):
+    rays = f.sample_params(jax.random.fold_in(key_params, i), rays)
+  for i, f in enumerate(model.filters):
+    rays = f.perturb(jax.random.fold_in(key_perturb, i), rays)
+  return rays
+
+
+def data_loss(config: configs.Config, rendered: jax.Array, target: jax.Array) -> jax.Array:
+  if config.data_loss == 'filtered_mle':
+    return losses.filtered_mle_loss(rendered, target)
+  return losses.rgb_loss(rendered, target, config.data_loss_space)
+
+
 def compute_loss(params, model: models.Model, config: configs.Config, batch: Batch,
                  rng: jax.Array, train_frac: jax.Array) -> tuple[jax.Array, dict[str, jax.Array]]:
-  """The total training loss and its parts."""
-  renderings = model.apply({'params': params}, rng, batch.rays, train_frac)
-  data = losses.rgb_loss(renderings[-1]['rgb'], batch.rgb, config.data_loss_space)
+  """The total training loss and its parts, on the batch's rays moved by the filters' kernels."""
+  key_kernel, key_render = jax.random.split(rng)
+  rays = apply_filter_kernels(model, key_kernel, batch.rays)
+  renderings = model.apply({'params': params}, key_render, rays, train_frac)
+  data = data_loss(config, renderings[-1]['rgb'], batch.rgb)
   interlevel = losses.interlevel_loss(renderings)
   distortion = losses.distortion_loss(renderings)
   loss = (data + config.interlevel_loss_mult * interlevel
@@ -152,21 +173,60 @@ def make_train_step(model: models.Model, config: configs.Config, mesh: Mesh):
 
 
 def make_render_fn(model: models.Model, params) -> Callable[[camera_utils.Rays], dict]:
-  """Deterministic rendering of a chunk of rays: NeRF-level rgb, depth and acc."""
+  """Deterministic rendering of a chunk of rays, one evaluation per pixel: NeRF-level rgb,
+  depth and acc. Filter parameters are read from the rays; rays that carry none for a filter
+  are rendered with its identity (sharp) parameters."""
   @jax.jit
   def render_fn(rays):
+    for f in model.filters:
+      if getattr(rays, f.field) is None:  # Static: decided when tracing.
+        rays = f.identity_params(rays)
     out = model.apply({'params': params}, None, rays, 1.0)[-1]
     return {k: out[k] for k in ('rgb', 'depth', 'acc')}
   return render_fn
 
 
-def construct_model(config: configs.Config) -> models.Model:
-  """The gin-configured model, compositing over the config's background."""
-  return models.Model(background=tuple(config.background))
+def make_monte_carlo_render_fn(
+    model: models.Model, params, kernel_filters: tuple, num_samples: int, seed: int = 0
+) -> Callable[[camera_utils.Rays], dict]:
+  """The Monte Carlo baseline: the mean over `num_samples` kernel samples of sharp renders.
+
+  Each sample moves every ray by each of `kernel_filters` (with the parameters the rays carry),
+  then renders it with the model's filters at their identity (the sharp model); rgb is averaged
+  in linear RGB, depth and acc too.
+  """
+  @jax.jit
+  def one_sample(rays, key):
+    for i, f in enumerate(kernel_filters):
+      rays = f.perturb(jax.random.fold_in(key, i), rays)
+    for f in model.filters:
+      rays = f.identity_params(rays)
+    out = model.apply({'params': params}, None, rays, 1.0)[-1]
+    return {k: out[k] for k in ('rgb', 'depth', 'acc')}
+
+  calls = iter(range(1 << 62))  # A fresh key per chunk, so chunks do not share lens samples.
+
+  def render_fn(rays):
+    key = jax.random.fold_in(jax.random.PRNGKey(seed), next(calls))
+    outs = [one_sample(rays, jax.random.fold_in(key, k)) for k in range(num_samples)]
+    return jax.tree_util.tree_map(lambda *xs: sum(xs) / num_samples, *outs)
+  return render_fn
 
 
-def example_rays(num_rays: int) -> camera_utils.Rays:
-  """Dummy rays with the leaf shapes of a batch, for parameter initialisation."""
+def construct_model(config: configs.Config, split: datasets.SceneSplit) -> models.Model:
+  """The gin-configured model, compositing over the config's background, with its filters
+  bound to the split's depth range and scale."""
+  model = models.Model(background=tuple(config.background))
+  return model.clone(filters=filters_lib.bind_to_scene(
+      model.filters, split.near, split.far, split.world_scale))
+
+
+def example_rays(num_rays: int, model: models.Model) -> camera_utils.Rays:
+  """Dummy rays with the leaf shapes of a batch (filter parameters included), for init."""
   ones = lambda d: jnp.ones((num_rays, d), jnp.float32)
-  return camera_utils.Rays(origins=ones(3), directions=ones(3), viewdirs=ones(3) / np.sqrt(3),
-                           radii=ones(1) * 1e-3, near=ones(1), far=ones(1) * 2)
+  rays = camera_utils.Rays(
+      origins=ones(3), directions=ones(3), viewdirs=ones(3) / np.sqrt(3), radii=ones(1) * 1e-3,
+      near=ones(1), far=ones(1) * 2, cam_rotation=jnp.broadcast_to(jnp.eye(3), (num_rays, 3, 3)))
+  for f in model.filters:
+    rays = f.identity_params(rays)
+  return rays

@@ -5,6 +5,7 @@ import os
 import shutil
 
 import cv2
+import jax
 import numpy as np
 import pycolmap
 import pytest
@@ -111,8 +112,8 @@ def test_blender_and_colmap_loaders_agree(blender_scene, tmp_path):
     assert colmap.distortion is None
     np.testing.assert_allclose(colmap.camtoworlds, blender.camtoworlds, atol=1e-5)
     np.testing.assert_allclose(colmap.intrinsics, blender.intrinsics, atol=1e-5)
-    for ours, theirs in zip(colmap.all_rays().__dict__.values(),
-                            blender.all_rays().__dict__.values()):
+    for ours, theirs in zip(jax.tree_util.tree_leaves(colmap.all_rays()),
+                            jax.tree_util.tree_leaves(blender.all_rays())):
       np.testing.assert_allclose(ours, theirs, atol=1e-5)
     # Compared as stored: 8-bit sRGB.
     np.testing.assert_allclose(image.linear_to_srgb(colmap.images),

@@ -28,7 +28,7 @@ def test_frustum_gaussian_moments_match_monte_carlo(t0, t1, radius):
   origin = np.array([0.3, -0.2, 1.0])
   direction = np.array([0.4, -0.3, -1.0])  # Unnormalised, as our rays are.
   points = _sample_cone_section(rng, origin, direction, radius, t0, t1, 400_000)
-  means, covs = render.cast_rays(np.array([t0, t1], np.float32), origin.astype(np.float32),
+  means, covs, _, _ = render.cast_rays(np.array([t0, t1], np.float32), origin.astype(np.float32),
                                  direction.astype(np.float32), np.array([radius], np.float32))
   np.testing.assert_allclose(means[0], points.mean(0), atol=3e-3 * (t1 - t0) + 1e-5)
   mc_cov = np.cov(points.T)

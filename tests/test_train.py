@@ -13,6 +13,7 @@ import pytest
 import train
 from internal import checkpoints
 from internal import configs
+from internal import datasets
 from internal import train_utils
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -33,8 +34,8 @@ def _final_params(scene_dir, run_dir):
   config = configs.load_config(['configs/debug.gin'], [
       f"Config.data_dir = '{scene_dir}'", f"Config.checkpoint_dir = '{run_dir}'"])
   mesh = train_utils.make_mesh()
-  model = train_utils.construct_model(config)
-  like = train_utils.create_train_state(model, config, train_utils.example_rays(8), mesh)
+  model = train_utils.construct_model(config, datasets.load_split(scene_dir, 'train'))
+  like = train_utils.create_train_state(model, config, mesh)
   return checkpoints.restore_latest(checkpoints.open_manager(run_dir, 3), like)
 
 
@@ -51,15 +52,15 @@ def test_short_training_lowers_the_loss(tmp_path):
   assert last['skipped_steps'] == 0
 
 
-def test_checkpoint_round_trip_is_bit_exact(tmp_path):
+def test_checkpoint_round_trip_is_bit_exact(blender_scene, tmp_path):
   config = configs.load_config(['configs/debug.gin'], [])
   mesh = train_utils.make_mesh()
-  model = train_utils.construct_model(config)
-  state = train_utils.create_train_state(model, config, train_utils.example_rays(8), mesh)
+  model = train_utils.construct_model(config, datasets.load_split(blender_scene, 'train'))
+  state = train_utils.create_train_state(model, config, mesh)
   state = state.replace(step=state.step + 7)
   manager = checkpoints.open_manager(str(tmp_path / 'ckpt'), 2)
   checkpoints.save(manager, 7, state)
-  fresh = train_utils.create_train_state(model, config.__class__(seed=99), train_utils.example_rays(8), mesh)
+  fresh = train_utils.create_train_state(model, config.__class__(seed=99), mesh)
   restored = checkpoints.restore_latest(checkpoints.open_manager(str(tmp_path / 'ckpt'), 2), fresh)
   for a, b in zip(jax.tree_util.tree_leaves(state), jax.tree_util.tree_leaves(restored)):
     np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
@@ -100,11 +101,11 @@ from internal import configs, datasets, train_utils
 assert jax.device_count() == 2, jax.devices()
 config = configs.load_config(['configs/debug.gin'], [f"Config.data_dir = '{sys.argv[1]}'"])
 split = datasets.load_split(config.data_dir, 'train', near=2.0, far=6.0)
-model = train_utils.construct_model(config)
+model = train_utils.construct_model(config, split)
 final = []
 for devices in (jax.devices()[:1], jax.devices()):
   mesh = train_utils.make_mesh(devices)
-  state = train_utils.create_train_state(model, config, train_utils.example_rays(8), mesh)
+  state = train_utils.create_train_state(model, config, mesh)
   batcher = train_utils.RayBatcher(split, config.batch_size, config.seed, mesh)
   step = train_utils.make_train_step(model, config, mesh)
   batch = batcher(0)
@@ -127,3 +128,40 @@ def test_data_parallel_over_two_devices_matches_one(blender_scene):
                           cwd=REPO, env=env, capture_output=True, text=True, timeout=300)
   assert result.returncode == 0, result.stderr[-3000:]
   assert 'OK' in result.stdout
+
+
+def test_a_non_finite_step_is_skipped_and_counted(blender_scene):
+  config = configs.load_config(['configs/debug.gin'], [f"Config.data_dir = '{blender_scene}'"])
+  split = datasets.load_split(config.data_dir, 'train')
+  mesh = train_utils.make_mesh()
+  model = train_utils.construct_model(config, split)
+  state = train_utils.create_train_state(model, config, mesh)
+  before = jax.device_get(state.params)
+  step = train_utils.make_train_step(model, config, mesh)
+  batch = train_utils.RayBatcher(split, config.batch_size, config.seed, mesh)(0)
+  poisoned = batch.replace(rgb=batch.rgb.at[0, 0].set(np.nan))
+  state, stats = step(state, poisoned)
+  assert not bool(stats['finite'])
+  assert int(state.skipped_steps) == 1 and int(state.step) == 1
+  for a, b in zip(jax.tree_util.tree_leaves(before), jax.tree_util.tree_leaves(state.params)):
+    np.testing.assert_array_equal(a, np.asarray(b))
+  state, stats = step(state, batch)
+  assert bool(stats['finite']) and int(state.skipped_steps) == 1
+
+
+def test_eval_and_render_commands_write_their_outputs(blender_scene, tmp_path):
+  import eval as eval_command
+  import render as render_command
+  run_dir = tmp_path / 'run'
+  args = _args(blender_scene, str(run_dir), 'Config.max_steps = 10')
+  train.main(args)
+  eval_command.main(args)
+  result = json.loads((run_dir / 'eval_test.json').read_text())
+  assert len(result['views']) == 3 and np.isfinite(result['mean']['psnr'])
+  render_command.main(args + ['--split', 'test', '--out', str(tmp_path / 'test')])
+  assert sorted(os.listdir(tmp_path / 'test')) == ['000.png', '001.png', '002.png', 'timing.json']
+  render_command.main(args + ['--path', 'orbit', '--n_frames', '4', '--out', str(tmp_path / 'orbit')])
+  files = sorted(os.listdir(tmp_path / 'orbit'))
+  assert files == ['000.png', '001.png', '002.png', '003.png', 'timing.json', 'video.mp4']
+  timing = json.loads((tmp_path / 'orbit' / 'timing.json').read_text())
+  assert timing['seconds_per_image'] > 0 and timing['rays_per_second'] > 0

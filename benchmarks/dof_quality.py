@@ -1,0 +1,141 @@
+"""Depth of field of a trained lens model against the bundled scene's ground truth.
+
+  python benchmarks/dof_quality.py --gin_configs=configs/dof.gin --name dof_gauss
+
+For every ground-truth setting of the model's aperture shape (Gaussian-aperture averages for a
+Gaussian model, Mitsuba's thin lens for a disk model), renders the test views (a) once per pixel
+with the lens as model input and (b) by Monte Carlo with N lens rays per pixel through the same
+model's sharp mode, and scores both against the ground truth (PSNR, SSIM on 8-bit sRGB). Sharp
+renders of the same views are timed in the same run, for the one-evaluation / sharp time ratio.
+Writes results/<name>.json, .md and .png (PSNR against seconds per image).
+"""
+
+import argparse
+import json
+import os
+import time
+
+import matplotlib
+matplotlib.use('Agg')
+import matplotlib.pyplot as plt
+import numpy as np
+
+import render as render_command
+from internal import cli
+from internal import configs
+from internal import datasets
+from internal import evaluation
+from internal import filters
+from internal import models
+from internal import train_utils
+
+REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+RESULTS = os.path.join(REPO, 'benchmarks', 'results')
+KIND_OF_SHAPE = {'gaussian': 'gaussian_aperture', 'disk': 'thinlens_disk'}
+
+
+def score(render_fn, views, ground_truth, chunk_size):
+  """Mean PSNR/SSIM over the views and the median seconds per image (first call excluded)."""
+  metrics, seconds = [], []
+  for rays, gt in zip(views, ground_truth):
+    start = time.perf_counter()
+    out = models.render_image(render_fn, rays, chunk_size)
+    seconds.append(time.perf_counter() - start)
+    metrics.append(evaluation.image_metrics(out['rgb'], gt))
+  return {'psnr': float(np.mean([m['psnr'] for m in metrics])),
+          'ssim': float(np.mean([m['ssim'] for m in metrics])),
+          'seconds_per_image': float(np.median(seconds[1:] or seconds))}
+
+
+def main() -> None:
+  parser = argparse.ArgumentParser(description=__doc__,
+                                   formatter_class=argparse.RawDescriptionHelpFormatter)
+  cli.add_gin_flags(parser)
+  parser.add_argument('--name', required=True)
+  parser.add_argument('--mc', default='1,4,16,64,256', help='Monte Carlo rays per pixel')
+  parser.add_argument('--mc_large_views', type=int, default=2,
+                      help='views scored for N >= 64 (all views for smaller N)')
+  args = parser.parse_args()
+  config = configs.load_config(args.gin_configs, args.gin_bindings)
+  split = cli.load_split(config, 'test')
+  model, params, step = cli.load_trained_model(config, split)
+  lens = next(f for f in model.filters if isinstance(f, filters.LensFilter))
+  settings = [s for s in datasets.ground_truth_settings(config.data_dir)
+              if s['kind'] == KIND_OF_SHAPE[lens.aperture_shape]]
+  chunk = config.render_chunk_size
+  base_views = [split.rays(i) for i in range(len(split.names))]
+  sharp_fn = train_utils.make_render_fn(model, params)
+  sharp_views = base_views  # Rays without lens parameters render with the identity (A = 0).
+  sharp = score(sharp_fn, sharp_views, split.images, chunk)
+
+  results = []
+  for setting in settings:
+    gt = datasets.load_ground_truth(config.data_dir, setting, len(base_views), config.background)
+    views = [render_command.with_lens(v, setting['F'], setting['A'], split) for v in base_views]
+    one = score(sharp_fn, views, gt, chunk)
+    sharp_again = score(sharp_fn, sharp_views, split.images, chunk)  # Side by side, same run.
+    entry = {'setting': setting['name'], 'F': setting['F'], 'A': setting['A'],
+             'blur_px': setting.get('blur_px'), 'ours': one,
+             'time_ratio_vs_sharp': one['seconds_per_image'] / sharp_again['seconds_per_image'],
+             'monte_carlo': {}}
+    for n in [int(x) for x in args.mc.split(',')]:
+      k = len(views) if n < 64 else args.mc_large_views
+      mc_fn = train_utils.make_monte_carlo_render_fn(model, params, (lens,), n, seed=n)
+      entry['monte_carlo'][n] = dict(score(mc_fn, views[:k], gt[:k], chunk), views=k)
+      # Ours on the same views, for a like-for-like comparison where fewer views were scored.
+      entry['monte_carlo'][n]['ours_psnr_same_views'] = score(sharp_fn, views[:k], gt[:k],
+                                                              chunk)['psnr']
+    results.append(entry)
+    print(json.dumps(entry))
+
+  summary = {'name': args.name, 'configs': args.gin_configs, 'step': step,
+             'aperture_shape': lens.aperture_shape, 'machine': render_command.machine_name(),
+             'sharp_test': sharp, 'settings': results}
+  os.makedirs(RESULTS, exist_ok=True)
+  stem = os.path.join(RESULTS, args.name)
+  with open(stem + '.json', 'w') as f:
+    json.dump(summary, f, indent=2)
+  write_table(stem + '.md', summary)
+  write_plot(stem + '.png', summary)
+
+
+def write_table(path: str, summary: dict) -> None:
+  mcs = list(summary['settings'][0]['monte_carlo'])
+  lines = [f'# {summary["name"]}: one-evaluation depth of field vs Monte Carlo', '',
+           f'{summary["aperture_shape"]} aperture, step {summary["step"]}, {summary["machine"]}. '
+           f'Sharp test PSNR {summary["sharp_test"]["psnr"]:.2f} dB. PSNR in dB against the '
+           f'ground truth, mean over test views (MC with N >= 64 on fewer views: see JSON).', '',
+           '| setting | F | A | blur px | ours | ' + ' | '.join(f'MC {n}' for n in mcs)
+           + ' | ours time / sharp |',
+           '|---|---:|---:|---:|---:|' + '---:|' * len(mcs) + '---:|']
+  for e in summary['settings']:
+    lines.append(f'| {e["setting"]} | {e["F"]} | {e["A"]} | {e["blur_px"]} | '
+                 f'{e["ours"]["psnr"]:.2f} | '
+                 + ' | '.join(f'{e["monte_carlo"][n]["psnr"]:.2f}' for n in mcs)
+                 + f' | {e["time_ratio_vs_sharp"]:.3f} |')
+  with open(path, 'w') as f:
+    f.write('\n'.join(lines) + '\n')
+  print('\n'.join(lines))
+
+
+def write_plot(path: str, summary: dict) -> None:
+  fig, ax = plt.subplots(figsize=(6, 4), dpi=120)
+  for i, e in enumerate(summary['settings']):
+    colour = f'C{i}'
+    mc = e['monte_carlo']
+    ax.plot([mc[n]['seconds_per_image'] for n in mc], [mc[n]['psnr'] for n in mc], 'o-',
+            color=colour, alpha=0.6, label=f'{e["setting"]} MC')
+    ax.plot([e['ours']['seconds_per_image']], [e['ours']['psnr']], '*', color=colour,
+            markersize=12, label=f'{e["setting"]} ours')
+  ax.set_xscale('log')
+  ax.set_xlabel('seconds per image (log)')
+  ax.set_ylabel('PSNR vs ground truth (dB)')
+  ax.set_title(f'{summary["name"]} ({summary["machine"]})', fontsize=7)
+  ax.grid(alpha=0.3)
+  ax.legend(fontsize=5, ncol=2)
+  fig.tight_layout()
+  fig.savefig(path)
+
+
+if __name__ == '__main__':
+  main()

@@ -1,0 +1,117 @@
+"""The filter interface wired into the model: what A = 0 leaves alone, what a lens changes, and
+that a model without filters is the plain one."""
+
+import gin
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from internal import camera_utils
+from internal import configs
+from internal import filters
+from internal import models
+from internal import render
+from internal import train_utils
+
+
+def _rays(n, seed=0):
+  rng = np.random.default_rng(seed)
+  rotation = camera_utils.look_at(np.array([0.5, -3.0, 2.0]), np.zeros(3), [0, 0, 1])[:3, :3]
+  d_cam = np.concatenate([rng.normal(size=(n, 2)) * 0.2, -np.ones((n, 1))], -1)
+  d = (d_cam @ rotation.T).astype(np.float32)
+  return camera_utils.Rays(
+      origins=np.tile(np.array([[0.5, -3.0, 2.0]], np.float32), (n, 1)), directions=d,
+      viewdirs=d / np.linalg.norm(d, axis=-1, keepdims=True),
+      radii=np.full((n, 1), 5e-3, np.float32), near=np.full((n, 1), 2.0, np.float32),
+      far=np.full((n, 1), 6.0, np.float32),
+      cam_rotation=np.tile(rotation[None].astype(np.float32), (n, 1, 1)))
+
+
+@pytest.fixture
+def lens():
+  return filters.LensFilter(aperture_shape='gaussian').with_scene(2.0, 6.0, 1.0)
+
+
+@pytest.fixture(autouse=True)
+def small_mlps():
+  gin.clear_config()
+  gin.parse_config("""
+    PropMLP.net_depth = 1
+    PropMLP.net_width = 16
+    NerfMLP.net_depth = 2
+    NerfMLP.net_width = 32
+    NerfMLP.bottleneck_width = 16
+    NerfMLP.net_width_viewdirs = 16
+  """)
+  yield
+  gin.clear_config()
+
+
+def test_zero_aperture_adds_no_covariance_and_does_not_move_rays(lens):
+  rays = _rays(16)
+  sharp = lens.identity_params(rays)
+  tdist = jnp.tile(jnp.linspace(2.0, 6.0, 9), (16, 1))
+  _, _, t_mean, t_var = render.cast_rays(tdist, rays.origins, rays.directions, rays.radii)
+  cov = lens.covariance(sharp, t_mean, t_var, None)
+  np.testing.assert_array_equal(np.asarray(cov), 0.0)
+  moved = lens.perturb(jax.random.PRNGKey(0), sharp)
+  np.testing.assert_array_equal(np.asarray(moved.origins), rays.origins)
+  np.testing.assert_array_equal(np.asarray(moved.directions), rays.directions)
+
+
+def test_sampled_training_parameters_follow_the_prior(lens):
+  rays = _rays(20000)
+  params = np.asarray(lens.sample_params(jax.random.PRNGKey(1), rays).lens)
+  focus, aperture = params[:, 0], params[:, 1]
+  assert focus.min() >= 2.0 - 1e-5 and focus.max() <= 6.0 + 1e-4
+  sharp = aperture == 0
+  assert abs(sharp.mean() - lens.sharp_fraction) < 0.02
+  lo, hi = lens.aperture_range
+  assert aperture[~sharp].min() >= lo * 0.999 and aperture[~sharp].max() <= hi * 1.001
+  # Log-uniform: the median aperture is the geometric mean of the range.
+  assert abs(np.log(np.median(aperture[~sharp])) - 0.5 * np.log(lo * hi)) < 0.1
+  # Uniform in disparity: the median focus is the harmonic mean of near and far.
+  assert abs(np.median(focus) - 2 / (1 / 2.0 + 1 / 6.0)) < 0.05
+
+
+def test_model_without_filters_has_no_conditioning_inputs(lens):
+  rays = _rays(4)
+  plain = models.Model(num_prop_samples=8, num_nerf_samples=4)
+  filtered = plain.clone(filters=(lens,))
+  p_plain = plain.init(jax.random.PRNGKey(0), None, rays, 1.0)['params']
+  p_lens = filtered.init(jax.random.PRNGKey(0), None, lens.identity_params(rays), 1.0)['params']
+  width = lambda p, mlp: p[mlp]['Dense_0']['kernel'].shape[0]
+  for mlp in ('NerfMLP', 'PropMLP'):  # The lens reaches every level, proposal included.
+    assert width(p_lens, mlp) == width(p_plain, mlp) + lens.num_features
+
+
+def test_aperture_changes_the_render_and_zero_aperture_equals_the_monte_carlo_sharp_render(lens):
+  rays = _rays(32)
+  model = models.Model(num_prop_samples=8, num_nerf_samples=4, filters=(lens,))
+  params = model.init(jax.random.PRNGKey(0), None, lens.identity_params(rays), 1.0)['params']
+  one_eval = train_utils.make_render_fn(model, params)
+  with_lens = lambda a: rays.replace(lens=np.broadcast_to(np.float32([3.0, a]), (32, 2)))
+  sharp = one_eval(with_lens(0.0))['rgb']
+  mc = train_utils.make_monte_carlo_render_fn(model, params, (lens,), 3)(with_lens(0.0))['rgb']
+  np.testing.assert_allclose(mc, sharp, atol=1e-6)
+  blurred = one_eval(with_lens(0.3))['rgb']
+  assert np.abs(np.asarray(blurred) - np.asarray(sharp)).max() > 1e-4
+
+
+def test_dof_config_builds_a_lens_model(blender_scene):
+  from internal import datasets
+  config = configs.load_config(['configs/dof.gin'], [f"Config.data_dir = '{blender_scene}'"])
+  model = train_utils.construct_model(config, datasets.load_split(blender_scene, 'train'))
+  (lens_filter,) = model.filters
+  assert isinstance(lens_filter, filters.LensFilter)
+  assert (lens_filter.near, lens_filter.far) == (2.0, 6.0)
+  assert config.data_loss == 'filtered_mle'
+
+
+def test_bad_lens_config_is_a_user_error():
+  from internal import errors
+  with pytest.raises(errors.FilteredNerfError, match='aperture_shape'):
+    filters.LensFilter(aperture_shape='hexagon')
+  with pytest.raises(errors.FilteredNerfError, match='aperture_range'):
+    filters.LensFilter(aperture_range=(0.5, 0.1))
