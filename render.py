@@ -1,4 +1,5 @@
-"""Renders a trained model: a split's views or a camera path, sharp or with depth of field.
+"""Renders a trained model: a split's views or a camera path, sharp, with depth of field and/or
+camera motion blur.
 
   python render.py --gin_configs=configs/dof.gin --split test --out renders/test
   python render.py --gin_configs=configs/dof.gin --focus 3.2 --aperture 0.1 --out renders/dof
@@ -6,12 +7,15 @@
       --out renders/dof_mc16
   python render.py --gin_configs=configs/dof.gin --sweep focus --aperture 0.15 --out renders/sweep
   python render.py --gin_configs=configs/dof.gin --path orbit --n_frames 60 --out renders/orbit
+  python render.py --gin_configs=configs/motion.gin --motion 0,0,0,0.16,0.1,0.2 --out renders/mb
 
 Focus depth F (depth of the in-focus plane along the optical axis) and aperture A (Gaussian: the
 per-axis standard deviation of the lens point; disk: the lens radius) are in the dataset's own
 world units (for a Blender scene, those of its transforms.json). With a model trained with a lens
 filter (configs/dof.gin) a depth-of-field image costs one evaluation per pixel; --mc_samples N
-instead averages N lens rays per pixel through the same model's sharp mode (any model).
+instead averages N lens rays per pixel through the same model's sharp mode (any model). Camera
+motion (--motion, a twist per exposure in the camera frame) works the same way with a model
+trained with a motion filter (configs/motion.gin), and combines with the lens flags.
 
 Frames are DIR/{index:03d}.png in view (or path, or sweep) order; a path or sweep also gives
 DIR/video.mp4, a sweep DIR/contact_sheet.png with the settings labelled. DIR/timing.json holds
@@ -60,8 +64,12 @@ def parse_args(argv: list[str]) -> argparse.Namespace:
                       help='aperture A, dataset units (for --sweep aperture: the largest)')
   parser.add_argument('--aperture_shape', choices=ipe_filters.APERTURE_SHAPES, default=None,
                       help="lens shape (default: the model's, else gaussian)")
+  parser.add_argument('--motion', default=None, metavar='WX,WY,WZ,VX,VY,VZ',
+                      help='camera twist per exposure, camera frame (OpenGL axes), rotation first: '
+                      'radians and dataset units; T(s) = T0 exp(s xi^), s in [-1/2, 1/2]')
   parser.add_argument('--mc_samples', type=int, default=0,
-                      help='Monte Carlo baseline: average N lens rays per pixel (0: one evaluation)')
+                      help='Monte Carlo baseline: average N lens rays / poses per pixel '
+                      '(0: one evaluation)')
   parser.add_argument('--sweep', choices=['focus', 'aperture'], default=None,
                       help='render the first view over a range of focus depths or apertures')
   parser.add_argument('--seed', type=int, default=0, help='seed of the Monte Carlo lens samples')
@@ -81,7 +89,21 @@ def parse_args(argv: list[str]) -> argparse.Namespace:
     raise cli.flag_error('--sweep', 'sweeps render the first view of a split, not a --path')
   if args.sweep == 'aperture' and args.aperture <= 0:
     raise cli.flag_error('--aperture', 'an aperture sweep needs the largest aperture (> 0)')
+  args.twist = parse_twist(args.motion)
   return args
+
+
+def parse_twist(text: str | None) -> np.ndarray:
+  """--motion as a [6] twist (zeros when absent)."""
+  if text is None:
+    return np.zeros(6, np.float32)
+  try:
+    twist = np.array([float(v) for v in text.split(',')], np.float32)
+  except ValueError:
+    twist = np.zeros(0)
+  if twist.shape != (6,) or not np.all(np.isfinite(twist)):
+    raise cli.flag_error('--motion', f'expected six finite numbers WX,WY,WZ,VX,VY,VZ, got {text!r}')
+  return twist
 
 
 def main(argv: list[str]) -> None:
@@ -90,6 +112,8 @@ def main(argv: list[str]) -> None:
   split = cli.load_split(config, 'train' if args.path else (args.split or 'test'))
   model, params, _ = cli.load_trained_model(config, split)
   lens = lens_filter(model, split, args)
+  motion = model_filter(model, filters.MotionFilter) or filters.MotionFilter().with_scene(
+      split.near, split.far, split.world_scale)
   views = path_rays(split, args.n_frames) if args.path else [
       split.rays(i) for i in range(len(split.names))]
   if args.sweep:
@@ -98,23 +122,27 @@ def main(argv: list[str]) -> None:
   sharp_fn = train_utils.make_render_fn(model, params)
   focus = resolve_focus(args, split, views[0], sharp_fn, config.render_chunk_size)
   settings = lens_settings(args, split, focus)
-  uses_lens = any(a > 0 for _, a in settings)
+  kernels = (((motion, '--motion'),) if np.any(args.twist) else ()) + (
+      ((lens, '--aperture'),) if any(a > 0 for _, a in settings) else ())
   render_fn = sharp_fn
-  if uses_lens and args.mc_samples:
-    render_fn = train_utils.make_monte_carlo_render_fn(model, params, (lens,), args.mc_samples,
-                                                       args.seed)
-  elif uses_lens and lens not in model.filters:
-    raise cli.flag_error('--aperture', 'this model was trained without a lens filter (train '
-                         'with configs/dof.gin), so it cannot render depth of field in one '
-                         'evaluation; --mc_samples N renders the Monte Carlo baseline')
+  if kernels and args.mc_samples:
+    render_fn = train_utils.make_monte_carlo_render_fn(
+        model, params, tuple(k for k, _ in kernels), args.mc_samples, args.seed)
+  for kernel, flag in kernels:
+    if not args.mc_samples and kernel not in model.filters:
+      raise cli.flag_error(flag, f'this model was trained without a {type(kernel).__name__} '
+                           '(see configs/dof.gin, configs/motion.gin), so it cannot render that '
+                           'blur in one evaluation; --mc_samples N renders the Monte Carlo '
+                           'baseline')
 
-  jobs = [(rays, f, a) for f, a in settings for rays in views]
-  frames, timing = render_all(render_fn, [with_lens(r, f, a, split) for r, f, a in jobs],
-                              config.render_chunk_size)
+  jobs = [with_motion(with_lens(rays, f, a, split), args.twist, split)
+          for f, a in settings for rays in views]
+  frames, timing = render_all(render_fn, jobs, config.render_chunk_size)
   timing.update(focus=settings[0][0] if len(settings) == 1 else None,
                 aperture=settings[0][1] if len(settings) == 1 else None,
-                aperture_shape=lens.aperture_shape, mc_samples=args.mc_samples,
-                evaluations_per_pixel=max(1, args.mc_samples) if uses_lens else 1)
+                aperture_shape=lens.aperture_shape, motion=args.twist.tolist(),
+                mc_samples=args.mc_samples,
+                evaluations_per_pixel=max(1, args.mc_samples) if kernels else 1)
   os.makedirs(args.out, exist_ok=True)
   for index, frame in enumerate(frames):
     write_png(os.path.join(args.out, f'{index:03d}.png'), frame)
@@ -127,17 +155,22 @@ def main(argv: list[str]) -> None:
   print(f'{len(frames)} frames -> {args.out} ({timing["seconds_per_image"]:.3f} s/image)')
 
 
+def model_filter(model: models.Model, kind: type):
+  """The model's filter of this type, or None."""
+  return next((f for f in model.filters if isinstance(f, kind)), None)
+
+
 def lens_filter(model: models.Model, split: datasets.SceneSplit,
                 args: argparse.Namespace) -> filters.LensFilter:
   """The model's lens filter if it has one (its shape must match the flag), else a new one."""
-  own = [f for f in model.filters if isinstance(f, filters.LensFilter)]
+  own = model_filter(model, filters.LensFilter)
   if own:
-    if args.aperture_shape and args.aperture_shape != own[0].aperture_shape and not args.mc_samples:
+    if args.aperture_shape and args.aperture_shape != own.aperture_shape and not args.mc_samples:
       raise cli.flag_error('--aperture_shape', f'the model was trained with a '
-                           f'{own[0].aperture_shape} aperture, not {args.aperture_shape}; '
+                           f'{own.aperture_shape} aperture, not {args.aperture_shape}; '
                            'use --mc_samples N for other shapes')
-    if not args.aperture_shape or args.aperture_shape == own[0].aperture_shape:
-      return own[0]
+    if not args.aperture_shape or args.aperture_shape == own.aperture_shape:
+      return own
   shape = args.aperture_shape or 'gaussian'
   return filters.LensFilter(aperture_shape=shape).with_scene(split.near, split.far,
                                                              split.world_scale)
@@ -180,6 +213,13 @@ def with_lens(rays: camera_utils.Rays, focus: float, aperture: float,
   """Rays carrying the lens setting (F, A), converted from dataset to scene units."""
   value = np.array([focus, aperture], np.float32) * split.world_scale
   return rays.replace(lens=np.broadcast_to(value, rays.near.shape[:-1] + (2,)))
+
+
+def with_motion(rays: camera_utils.Rays, twist: np.ndarray,
+                split: datasets.SceneSplit) -> camera_utils.Rays:
+  """Rays carrying the exposure's twist, its translation converted to scene units."""
+  value = twist * np.array([1, 1, 1] + [split.world_scale] * 3, np.float32)
+  return rays.replace(motion=np.broadcast_to(value, rays.near.shape[:-1] + (6,)))
 
 
 def path_rays(train: datasets.SceneSplit, n_frames: int) -> list[camera_utils.Rays]:

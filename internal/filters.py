@@ -11,7 +11,7 @@ Its parameters travel with the rays, in the `Rays` field it owns (`field`), in s
 model, the training step and the renderer loop over `Model.filters` and never name a filter; a
 model without filters traces none of this.
 
-Filters are configured with gin where they live (`LensFilter.*`) and bound to a scene's depth
+Filters are configured with gin where they live (`LensFilter.*`, `MotionFilter.*`) and bound to a scene's depth
 range and scale with `with_scene` before use.
 """
 
@@ -25,6 +25,7 @@ import jax.numpy as jnp
 from internal import camera_utils
 from internal import errors
 from internal import ipe_filters
+from internal import se3_blur
 
 Rays = camera_utils.Rays
 
@@ -33,6 +34,7 @@ class Filter(Protocol):
   """The interface every filter implements (see the module docstring)."""
   field: str
   num_features: int
+  perturb_order: int  # Kernels are applied in increasing order (see `perturb_in_order`).
 
   def with_scene(self, near: float, far: float, world_scale: float) -> 'Filter': ...
   def sample_params(self, rng: jax.Array, rays: Rays) -> Rays: ...
@@ -59,13 +61,14 @@ class LensFilter:
     world_scale: scene units per dataset unit, set by `with_scene`.
   """
   aperture_shape: str = 'gaussian'
-  aperture_range: tuple[float, float] = (0.01, 0.5)
-  sharp_fraction: float = 0.2
+  aperture_range: tuple[float, float] = (0.01, 0.4)
+  sharp_fraction: float = 0.5
   near: float = 0.0
   far: float = 0.0
   world_scale: float = 1.0
   field = 'lens'
   num_features = 2
+  perturb_order = 1  # After motion: the lens point lies in the moved camera's lens plane.
 
   def __post_init__(self):
     if self.aperture_shape not in ipe_filters.APERTURE_SHAPES:
@@ -113,6 +116,97 @@ class LensFilter:
   def features(self, rays: Rays) -> jax.Array:
     return ipe_filters.encode_lens(rays.lens[..., :1], rays.lens[..., 1:], self.near, self.far,
                                    self.aperture_shape)
+
+
+@gin.configurable
+@dataclasses.dataclass(frozen=True)
+class MotionFilter:
+  """Camera motion during the exposure, T(s) = T0 exp(s xi^), s ~ U[-1/2, 1/2]; parameters
+  `Rays.motion` = xi = (omega, v) [..., 6], camera frame, rotation first, radians and scene
+  units per exposure.
+
+  Attributes:
+    rotation_scale: the prior's largest |omega|, radians per exposure.
+    translation_scale: the prior's largest |v|, dataset units per exposure.
+    sharp_fraction: fraction of training rays without motion (the identity filter).
+    near, far, world_scale: set by `with_scene` (world_scale converts translations).
+
+  The prior: rotation and translation are drawn independently, each absent with probability
+  1/3 (so pure rotations and pure translations are common), else with a direction uniform on
+  the sphere and a magnitude log-uniform in [scale/50, scale].
+  """
+  rotation_scale: float = 0.06
+  translation_scale: float = 0.3
+  sharp_fraction: float = 0.2
+  near: float = 0.0
+  far: float = 0.0
+  world_scale: float = 1.0
+  field = 'motion'
+  num_features = 21  # The upper triangle of the encoded twist's outer product.
+  perturb_order = 0  # First: it moves the chief ray, whose origin must be the camera centre.
+
+  def __post_init__(self):
+    if not (self.rotation_scale > 0 and self.translation_scale > 0):
+      raise errors.FilteredNerfError(
+          'MotionFilter.rotation_scale, MotionFilter.translation_scale: must be positive, got '
+          f'{self.rotation_scale}, {self.translation_scale}')
+
+  def with_scene(self, near: float, far: float, world_scale: float) -> 'MotionFilter':
+    return dataclasses.replace(self, near=float(near), far=float(far),
+                               world_scale=float(world_scale))
+
+  def sample_params(self, rng: jax.Array, rays: Rays) -> Rays:
+    key_rot, key_trans, key_sharp = jax.random.split(rng, 3)
+    lead = rays.near.shape[:-1]
+    omega = _random_vector(key_rot, lead, self.rotation_scale)
+    v = _random_vector(key_trans, lead, self.translation_scale * self.world_scale)
+    sharp = jax.random.uniform(key_sharp, lead + (1,)) < self.sharp_fraction
+    return rays.replace(motion=jnp.where(sharp, 0.0, jnp.concatenate([omega, v], axis=-1)))
+
+  def identity_params(self, rays: Rays) -> Rays:
+    return rays.replace(motion=jnp.zeros(rays.near.shape[:-1] + (6,), rays.near.dtype))
+
+  def perturb(self, rng: jax.Array, rays: Rays) -> Rays:
+    s = jax.random.uniform(rng, rays.near.shape, minval=-0.5, maxval=0.5)
+    origins, directions, viewdirs = se3_blur.move_rays(
+        rays.origins, rays.directions, rays.cam_rotation, rays.motion, s)
+    rotation = rays.cam_rotation @ se3_blur.so3_exp(s * rays.motion[..., :3])
+    return rays.replace(origins=origins, directions=directions, viewdirs=viewdirs,
+                        cam_rotation=rotation)
+
+  def covariance(self, rays: Rays, t_mean: jax.Array, t_var: jax.Array,
+                 means: jax.Array) -> jax.Array:
+    del t_mean, t_var
+    p_cam = se3_blur.world_to_camera_points(means, rays.cam_rotation, rays.origins)
+    twist_cov = se3_blur.constant_velocity_twist_covariance(rays.motion)
+    return se3_blur.motion_covariance(p_cam, rays.cam_rotation, twist_cov)
+
+  def features(self, rays: Rays) -> jax.Array:
+    # xi and -xi blur alike (s is symmetric): encode the twist's outer product, which is blind
+    # to the sign and, like the blur's covariance, quadratic in xi.
+    e = se3_blur.encode_motion(rays.motion, self.rotation_scale,
+                               self.translation_scale * self.world_scale)
+    rows, cols = jnp.triu_indices(6)
+    return e[..., rows] * e[..., cols]
+
+
+def _random_vector(rng: jax.Array, lead: tuple, scale: float) -> jax.Array:
+  """[lead..., 3]: zero with probability 1/3, else a uniform direction times a magnitude
+  log-uniform in [scale/50, scale]."""
+  key_dir, key_mag, key_zero = jax.random.split(rng, 3)
+  direction = jax.random.normal(key_dir, lead + (3,))
+  direction = direction / jnp.maximum(1e-12, jnp.linalg.norm(direction, axis=-1, keepdims=True))
+  magnitude = scale * jnp.exp(jax.random.uniform(key_mag, lead + (1,), minval=jnp.log(1 / 50),
+                                                 maxval=0.0))
+  absent = jax.random.uniform(key_zero, lead + (1,)) < 1 / 3
+  return jnp.where(absent, 0.0, direction * magnitude)
+
+
+def perturb_in_order(filters: tuple, rng: jax.Array, rays: Rays) -> Rays:
+  """Moves rays by one kernel sample of each filter, camera motion before the lens."""
+  for i, f in enumerate(sorted(filters, key=lambda f: f.perturb_order)):
+    rays = f.perturb(jax.random.fold_in(rng, i), rays)
+  return rays
 
 
 def bind_to_scene(filters: tuple, near: float, far: float, world_scale: float) -> tuple:

@@ -206,7 +206,9 @@ def encode_lens(
   uniformly. `s = (2/F - 1/near - 1/far) / (1/near - 1/far)` maps F = far to -1 and F = near to
   +1 (F = inf to slightly below -1); outside [-1, 1] it is compressed logarithmically,
   `sign(s) (1 + log|s|)` (continuous with a continuous slope), so that focus depths far in front
-  of the near plane stay of order ten instead of 1/F. Decreasing in F.
+  of the near plane stay of order ten instead of 1/F. Decreasing in F for A > 0. It is then
+  multiplied by (feature 1 + 1)/2 in [0, 1]: blur depends on F only in proportion to A, so a
+  pinhole (A = 0) has no focus, and every pinhole ray gets the same features (0, -1).
 
   Feature 1, log-aperture. The aperture is made dimensionless and scale-invariant as the angle
   `alpha = sqrt(s2) (1/near - 1/far)` (radians): the angular radius of the largest defocus blur
@@ -241,5 +243,8 @@ def encode_lens(
   focus_feature = jnp.clip(s, -1, 1) + jnp.sign(s) * jnp.log(jnp.maximum(jnp.abs(s), 1))
   alpha = aperture_rms(aperture, shape) * disparity_range
   aperture_feature = 2 * jnp.log1p(alpha / min_angle) / jnp.log1p(max_angle / min_angle) - 1
+  # Blur depends on F only in proportion to A: a pinhole's focus is meaningless, so the focus
+  # feature fades with the aperture and every pinhole ray gets the same features (0, -1).
+  focus_feature = focus_feature * jnp.clip((aperture_feature + 1) / 2, 0, 1)
   focus_feature, aperture_feature = jnp.broadcast_arrays(focus_feature, aperture_feature)
   return jnp.concatenate([focus_feature, aperture_feature], axis=-1)

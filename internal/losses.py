@@ -37,11 +37,13 @@ def filtered_mle_loss(rendered: jax.Array, target: jax.Array, min_rendered: floa
   Returns:
     A scalar; finite for an all-black batch (its mean is never divided by).
   """
-  pred = jnp.maximum(rendered, min_rendered)
   gt_mean = jnp.mean(target)
-  pred_mean = jnp.mean(pred)
-  nll = jnp.mean(-target * jnp.log(pred)) / jnp.maximum(gt_mean, min_rendered)
-  return nll + jnp.log(pred_mean) + (pred_mean - gt_mean)**2
+  # The mean is of the unclipped prediction: clipping it too would add min_rendered per dark
+  # ray and bias the scale of sparse, dark batches. Clip only inside the logs.
+  pred_mean = jnp.mean(rendered)
+  nll = (jnp.mean(-target * jnp.log(jnp.maximum(rendered, min_rendered)))
+         / jnp.maximum(gt_mean, min_rendered))
+  return nll + jnp.log(jnp.maximum(pred_mean, min_rendered)) + (pred_mean - gt_mean)**2
 
 
 def interlevel_loss(renderings: list[dict[str, jax.Array]]) -> jax.Array:

@@ -113,9 +113,7 @@ def apply_filter_kernels(model: models.Model, rng: jax.Array, rays: camera_utils
   key_params, key_perturb = jax.random.split(rng)
   for i, f in enumerate(model.filters):
     rays = f.sample_params(jax.random.fold_in(key_params, i), rays)
-  for i, f in enumerate(model.filters):
-    rays = f.perturb(jax.random.fold_in(key_perturb, i), rays)
-  return rays
+  return filters_lib.perturb_in_order(model.filters, key_perturb, rays)
 
 
 def data_loss(config: configs.Config, rendered: jax.Array, target: jax.Array) -> jax.Array:
@@ -197,8 +195,7 @@ def make_monte_carlo_render_fn(
   """
   @jax.jit
   def one_sample(rays, key):
-    for i, f in enumerate(kernel_filters):
-      rays = f.perturb(jax.random.fold_in(key, i), rays)
+    rays = filters_lib.perturb_in_order(kernel_filters, key, rays)
     for f in model.filters:
       rays = f.identity_params(rays)
     out = model.apply({'params': params}, None, rays, 1.0)[-1]

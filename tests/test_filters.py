@@ -115,3 +115,68 @@ def test_bad_lens_config_is_a_user_error():
     filters.LensFilter(aperture_shape='hexagon')
   with pytest.raises(errors.FilteredNerfError, match='aperture_range'):
     filters.LensFilter(aperture_range=(0.5, 0.1))
+
+
+@pytest.fixture
+def motion():
+  return filters.MotionFilter().with_scene(2.0, 6.0, 1.0)
+
+
+def test_zero_twist_adds_no_covariance_and_does_not_move_rays(motion):
+  rays = motion.identity_params(_rays(16))
+  tdist = jnp.tile(jnp.linspace(2.0, 6.0, 9), (16, 1))
+  means, _, t_mean, t_var = render.cast_rays(tdist, rays.origins, rays.directions, rays.radii)
+  np.testing.assert_array_equal(np.asarray(motion.covariance(rays, t_mean, t_var, means)), 0.0)
+  moved = motion.perturb(jax.random.PRNGKey(0), rays)
+  for a, b in zip(jax.tree_util.tree_leaves(moved), jax.tree_util.tree_leaves(rays)):
+    np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+
+def test_motion_covariance_of_a_filter_matches_traced_exposures(motion):
+  # The linearised covariance vs the spread of the pixel's point at depth t over the exposure,
+  # traced with the filter's own exact-exponential perturbation.
+  xi = np.float32([0.01, -0.02, 0.015, 0.05, 0.02, -0.03])
+  rays = _rays(1).replace(motion=xi[None])
+  n = 20000
+  many = jax.tree_util.tree_map(lambda x: jnp.repeat(x, n, axis=0), rays)
+  moved = motion.perturb(jax.random.PRNGKey(3), many)
+  t = 4.0
+  points = np.asarray(moved.origins + t * moved.directions, np.float64)
+  chief = np.asarray(rays.origins + t * rays.directions)
+  mean_pt = chief[:, None, :]
+  linear = np.asarray(motion.covariance(rays, None, None, jnp.asarray(mean_pt)))[0, 0]
+  empirical = (points - chief).T @ (points - chief) / n
+  np.testing.assert_allclose(linear, empirical, atol=0.03 * np.abs(empirical).max())
+
+
+def test_motion_features_are_blind_to_the_twist_sign(motion):
+  xi = np.float32([[0.01, -0.02, 0.015, 0.05, 0.02, -0.03]])
+  rays = _rays(1)
+  a = motion.features(rays.replace(motion=xi))
+  b = motion.features(rays.replace(motion=-xi))
+  np.testing.assert_allclose(a, b, rtol=1e-6)
+  assert a.shape == (1, motion.num_features)
+  np.testing.assert_array_equal(motion.features(motion.identity_params(rays)), 0.0)
+
+
+def test_kernels_apply_motion_before_the_lens(lens, motion):
+  ordered = [f.field for f in sorted((lens, motion), key=lambda f: f.perturb_order)]
+  assert ordered == ['motion', 'lens']
+  rays = _rays(4).replace(lens=np.float32([[3.0, 0.2]] * 4),
+                          motion=np.float32([[0.0, 0.3, 0.0, 0.0, 0.0, 0.0]] * 4))
+  moved = filters.perturb_in_order((lens, motion), jax.random.PRNGKey(0), rays)
+  # The lens point lies in the moved camera's lens plane: perpendicular to its optical axis.
+  only_motion = motion.perturb(jax.random.fold_in(jax.random.PRNGKey(0), 0), rays)
+  offset = np.asarray(moved.origins - only_motion.origins)
+  axis = np.asarray(only_motion.cam_rotation)[:, :, 2]
+  np.testing.assert_allclose(np.sum(offset * axis, -1), 0.0, atol=1e-6)
+
+
+def test_lens_and_motion_model_has_both_conditionings(lens, motion):
+  rays = _rays(4)
+  model = models.Model(num_prop_samples=8, num_nerf_samples=4, filters=(motion, lens))
+  plain = models.Model(num_prop_samples=8, num_nerf_samples=4)
+  init = lambda m, r: m.init(jax.random.PRNGKey(0), None, r, 1.0)['params']
+  width = lambda p: p['NerfMLP']['Dense_0']['kernel'].shape[0]
+  both = init(model, motion.identity_params(lens.identity_params(rays)))
+  assert width(both) == width(init(plain, rays)) + lens.num_features + motion.num_features

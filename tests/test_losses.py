@@ -119,13 +119,14 @@ def test_only_the_third_term_depends_on_the_scale():
   np.testing.assert_allclose(values - values[len(SCALES) // 2], expected, rtol=1e-3, atol=1e-5)
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    'Known issue: the black rays are clipped to min_rendered inside mean(pred), which breaks the '
-    'scale invariance of the likelihood terms; the scale pin (curvature ~ mean(gt)^2) is too weak '
-    'to hold a sparse, dark batch, whose optimum is c ~ 25 here (c ~ 2 with 1% of entries lit).'))
-def test_loss_of_scaled_one_hot_target_is_minimised_at_scale_one():
-  values = scaled_losses(one_hot_target())
-  assert SCALES[np.argmin(values)] == pytest.approx(1.0)
+def test_dark_sparse_batch_keeps_the_likelihood_scale_invariant():
+  # One lit ray in 1024: the likelihood terms must not depend on the scale c at all (clipping
+  # black rays inside mean(pred) once made the optimum c ~ 25). What remains is the weak scale
+  # pin (c - 1)^2 mean(gt)^2, here at the level of float32 rounding of the loss (~1e-6).
+  target = one_hot_target()
+  values = scaled_losses(target)
+  expected = (SCALES - 1.0)**2 * np.mean(target, dtype=np.float64)**2
+  np.testing.assert_allclose(values - values[len(SCALES) // 2], expected, atol=3e-6)
 
 
 # The image-field test: a 2-D neural field trained with the filtered loss learns the blurred image.
@@ -216,5 +217,10 @@ def test_filtered_loss_optimum_is_the_gaussian_blur_of_a_photograph():
   psnr_blurred = image.psnr(image.quantize_srgb(pred), image.quantize_srgb(blurred))
   psnr_sharp = image.psnr(image.quantize_srgb(pred), image.quantize_srgb(gt))
   assert psnr_blurred >= 30.0, (psnr_blurred, psnr_sharp)
-  # The field learned the blur, not the image: the unblurred photograph is far from it.
+  # The field learned the blur, not the image: the unblurred photograph is far from it ...
   assert psnr_sharp < psnr_blurred - 10.0, (psnr_blurred, psnr_sharp)
+  # ... and the blur of the kernel's width: blurs 20% narrower or 25% wider are farther from it.
+  for sigma in (0.8 * FIELD_SIGMA, 1.25 * FIELD_SIGMA):
+    psnr_other = image.psnr(image.quantize_srgb(pred),
+                            image.quantize_srgb(normalised_gaussian_blur(gt, sigma)))
+    assert psnr_other < psnr_blurred - 3.0, (sigma, psnr_other, psnr_blurred)
