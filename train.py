@@ -18,7 +18,6 @@ import tqdm
 from internal import checkpoints
 from internal import cli
 from internal import configs
-from internal import datasets
 from internal import evaluation
 from internal import train_utils
 

@@ -45,9 +45,22 @@ class Filter(Protocol):
   def features(self, rays: Rays) -> jax.Array: ...
 
 
+@dataclasses.dataclass(frozen=True)
+class _SceneBoundFilter:
+  """What every filter keeps of its scene, set by `with_scene`: the depth range [near, far] and
+  world_scale, scene units per dataset unit (priors are configured in dataset units)."""
+  near: float = 0.0
+  far: float = 0.0
+  world_scale: float = 1.0
+
+  def with_scene(self, near: float, far: float, world_scale: float):
+    return dataclasses.replace(self, near=float(near), far=float(far),
+                               world_scale=float(world_scale))
+
+
 @gin.configurable
 @dataclasses.dataclass(frozen=True)
-class LensFilter:
+class LensFilter(_SceneBoundFilter):
   """Thin-lens depth of field; parameters `Rays.lens` = (F, A) [..., 2], scene units.
 
   Attributes:
@@ -56,16 +69,12 @@ class LensFilter:
     aperture_range: (A_min, A_max) of the training prior, dataset units: A is log-uniform in it.
     sharp_fraction: fraction of training rays with A = 0 (the identity filter), so the sharp
       render stays as good as a plain model's.
-    near, far: the scene's depth range (scene units), set by `with_scene`: the focus prior (F
-      uniform in disparity 1/F over [near, far], where blur changes evenly) and the encoding.
-    world_scale: scene units per dataset unit, set by `with_scene`.
+    near, far (from the base class): the focus prior (F uniform in disparity 1/F over
+      [near, far], where blur changes evenly) and the encoding use them.
   """
   aperture_shape: str = 'gaussian'
   aperture_range: tuple[float, float] = (0.01, 0.4)
   sharp_fraction: float = 0.5
-  near: float = 0.0
-  far: float = 0.0
-  world_scale: float = 1.0
   field = 'lens'
   num_features = 2
   perturb_order = 1  # After motion: the lens point lies in the moved camera's lens plane.
@@ -77,10 +86,6 @@ class LensFilter:
     if not 0 < self.aperture_range[0] < self.aperture_range[1]:
       raise errors.FilteredNerfError(f'LensFilter.aperture_range: need 0 < A_min < A_max, got '
                        f'{self.aperture_range}')
-
-  def with_scene(self, near: float, far: float, world_scale: float) -> 'LensFilter':
-    return dataclasses.replace(self, near=float(near), far=float(far),
-                               world_scale=float(world_scale))
 
   def sample_params(self, rng: jax.Array, rays: Rays) -> Rays:
     key_focus, key_aperture, key_sharp = jax.random.split(rng, 3)
@@ -120,7 +125,7 @@ class LensFilter:
 
 @gin.configurable
 @dataclasses.dataclass(frozen=True)
-class MotionFilter:
+class MotionFilter(_SceneBoundFilter):
   """Camera motion during the exposure, T(s) = T0 exp(s xi^), s ~ U[-1/2, 1/2]; parameters
   `Rays.motion` = xi = (omega, v) [..., 6], camera frame, rotation first, radians and scene
   units per exposure.
@@ -129,7 +134,7 @@ class MotionFilter:
     rotation_scale: the prior's largest |omega|, radians per exposure.
     translation_scale: the prior's largest |v|, dataset units per exposure.
     sharp_fraction: fraction of training rays without motion (the identity filter).
-    near, far, world_scale: set by `with_scene` (world_scale converts translations).
+    world_scale (from the base class) converts translations to scene units.
 
   The prior: rotation and translation are drawn independently, each absent with probability
   1/3 (so pure rotations and pure translations are common), else with a direction uniform on
@@ -138,9 +143,6 @@ class MotionFilter:
   rotation_scale: float = 0.06
   translation_scale: float = 0.3
   sharp_fraction: float = 0.2
-  near: float = 0.0
-  far: float = 0.0
-  world_scale: float = 1.0
   field = 'motion'
   num_features = 21  # The upper triangle of the encoded twist's outer product.
   perturb_order = 0  # First: it moves the chief ray, whose origin must be the camera centre.
@@ -150,10 +152,6 @@ class MotionFilter:
       raise errors.FilteredNerfError(
           'MotionFilter.rotation_scale, MotionFilter.translation_scale: must be positive, got '
           f'{self.rotation_scale}, {self.translation_scale}')
-
-  def with_scene(self, near: float, far: float, world_scale: float) -> 'MotionFilter':
-    return dataclasses.replace(self, near=float(near), far=float(far),
-                               world_scale=float(world_scale))
 
   def sample_params(self, rng: jax.Array, rays: Rays) -> Rays:
     key_rot, key_trans, key_sharp = jax.random.split(rng, 3)

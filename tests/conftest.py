@@ -4,6 +4,7 @@ import json
 import os
 
 import cv2
+import gin
 import numpy as np
 import pycolmap
 import pytest
@@ -96,3 +97,19 @@ def make_colmap_scene(tmp_path):
     return root
 
   return make
+
+
+@pytest.fixture
+def small_mlps():
+  """Binds tiny NeRF and proposal MLPs for the duration of a test (model tests compile fast)."""
+  gin.clear_config()
+  gin.parse_config("""
+    PropMLP.net_depth = 1
+    PropMLP.net_width = 16
+    NerfMLP.net_depth = 2
+    NerfMLP.net_width = 32
+    NerfMLP.bottleneck_width = 16
+    NerfMLP.net_width_viewdirs = 16
+  """)
+  yield
+  gin.clear_config()

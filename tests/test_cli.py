@@ -67,3 +67,22 @@ def test_render_without_a_checkpoint_says_so(tmp_path, blender_scene):
                 '--out', str(tmp_path / 'out'))
   assert result.returncode == 2
   assert 'Config.checkpoint_dir' in result.stderr and 'Traceback' not in result.stderr
+
+
+@pytest.mark.parametrize('flags,named', [
+    (['--aperture', '-0.1'], '--aperture'),
+    (['--focus', '0'], '--focus'),
+    (['--motion', '0,0,1'], '--motion'),
+    (['--mc_samples', '-4'], '--mc_samples'),
+    (['--focus', '3', '--focus_at', '3,4'], '--focus_at'),
+])
+def test_render_rejects_bad_filter_flags(flags, named, tmp_path, blender_scene):
+  out = tmp_path / 'out'
+  result = _run('render.py', '--gin_configs=configs/debug.gin',
+                f"--gin_bindings=Config.data_dir = '{blender_scene}'",
+                f"--gin_bindings=Config.checkpoint_dir = '{tmp_path / 'none'}'",
+                '--out', str(out), *flags)
+  assert result.returncode == 2, result.stderr[-2000:]
+  lines = [line for line in result.stderr.splitlines() if line.strip()]
+  assert len(lines) == 1 and named in lines[0] and 'Traceback' not in result.stderr
+  assert not out.exists()

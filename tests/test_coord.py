@@ -1,6 +1,5 @@
 """Tests of internal/coord.py against Monte Carlo."""
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest

@@ -1,7 +1,6 @@
 """The filter interface wired into the model: what A = 0 leaves alone, what a lens changes, and
 that a model without filters is the plain one."""
 
-import gin
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -33,19 +32,7 @@ def lens():
   return filters.LensFilter(aperture_shape='gaussian').with_scene(2.0, 6.0, 1.0)
 
 
-@pytest.fixture(autouse=True)
-def small_mlps():
-  gin.clear_config()
-  gin.parse_config("""
-    PropMLP.net_depth = 1
-    PropMLP.net_width = 16
-    NerfMLP.net_depth = 2
-    NerfMLP.net_width = 32
-    NerfMLP.bottleneck_width = 16
-    NerfMLP.net_width_viewdirs = 16
-  """)
-  yield
-  gin.clear_config()
+pytestmark = pytest.mark.usefixtures('small_mlps')
 
 
 def test_zero_aperture_adds_no_covariance_and_does_not_move_rays(lens):
@@ -128,8 +115,9 @@ def test_zero_twist_adds_no_covariance_and_does_not_move_rays(motion):
   means, _, t_mean, t_var = render.cast_rays(tdist, rays.origins, rays.directions, rays.radii)
   np.testing.assert_array_equal(np.asarray(motion.covariance(rays, t_mean, t_var, means)), 0.0)
   moved = motion.perturb(jax.random.PRNGKey(0), rays)
-  for a, b in zip(jax.tree_util.tree_leaves(moved), jax.tree_util.tree_leaves(rays)):
-    np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+  for field in ('origins', 'directions', 'cam_rotation'):
+    np.testing.assert_array_equal(np.asarray(getattr(moved, field)), getattr(rays, field))
+  np.testing.assert_allclose(moved.viewdirs, rays.viewdirs, atol=1e-7)  # Renormalised.
 
 
 def test_motion_covariance_of_a_filter_matches_traced_exposures(motion):

@@ -20,19 +20,7 @@ def _rays(n, seed=0):
       far=np.full((n, 1), 6.0, np.float32))
 
 
-@pytest.fixture(autouse=True)
-def small_model():
-  gin.clear_config()
-  gin.parse_config("""
-    PropMLP.net_depth = 1
-    PropMLP.net_width = 16
-    NerfMLP.net_depth = 2
-    NerfMLP.net_width = 32
-    NerfMLP.bottleneck_width = 16
-    NerfMLP.net_width_viewdirs = 16
-  """)
-  yield
-  gin.clear_config()
+pytestmark = pytest.mark.usefixtures('small_mlps')
 
 
 @pytest.mark.parametrize('contract_scene,ray_warp', [(False, 'linear'), (True, 'reciprocal')])
