@@ -270,10 +270,14 @@ def test_encode_lens_finite_and_monotone_in_focus(shape):
         focus, jnp.full_like(focus, aperture), _NEAR, _FAR, shape))
     assert features.shape == (101, 2)
     assert np.all(np.isfinite(features))
-    assert np.all(np.diff(features[:, 0]) < 0)  # Strictly decreasing in F.
+    if aperture == 0:  # A pinhole has no focus: every F gives the same features (0, -1).
+      np.testing.assert_array_equal(features[:, 0], 0.0)
+    else:
+      assert np.all(np.diff(features[:, 0]) < 0)  # Strictly decreasing in F.
     np.testing.assert_array_equal(features[:, 1], features[0, 1])  # The aperture's is not F's.
-  # Inside the scene the focus feature spans [-1, 1]; outside it stays moderate.
-  inside = _encode_lens(jnp.array([[_NEAR], [_FAR]]), jnp.zeros((2, 1)), _NEAR, _FAR)
+  # Inside the scene the focus feature spans [-1, 1] (at full aperture weight); outside it stays
+  # moderate.
+  inside = _encode_lens(jnp.array([[_NEAR], [_FAR]]), jnp.full((2, 1), 100.0), _NEAR, _FAR)
   np.testing.assert_allclose(inside[:, 0], [1.0, -1.0], atol=1e-6)
   assert np.abs(features[:, 0]).max() < 20
   extremes = _encode_lens(jnp.array([[0.0], [1e-30], [np.inf]]), jnp.zeros((3, 1)),
