@@ -1,13 +1,16 @@
-"""Depth of field of a trained lens model against the bundled scene's ground truth.
+"""Depth of field or motion blur of a trained filtered model against the scene's ground truth.
 
-  python benchmarks/dof_quality.py --gin_configs=configs/dof.gin --name dof_gauss
+  python benchmarks/blur_quality.py --gin_configs=configs/dof.gin --name dof_gauss_quality
+  python benchmarks/blur_quality.py --gin_configs=configs/motion.gin --filter motion \
+      --name motion_quality
 
-For every ground-truth setting of the model's aperture shape (Gaussian-aperture averages for a
-Gaussian model, Mitsuba's thin lens for a disk model), renders the test views (a) once per pixel
-with the lens as model input and (b) by Monte Carlo with N lens rays per pixel through the same
-model's sharp mode, and scores both against the ground truth (PSNR, SSIM on 8-bit sRGB). Sharp
-renders of the same views are timed in the same run, for the one-evaluation / sharp time ratio.
-Writes results/<name>.json, .md and .png (PSNR against seconds per image).
+For every ground-truth setting of the filter (lens: the model's aperture shape, Gaussian-aperture
+averages for a Gaussian model, Mitsuba's thin lens for a disk model; motion: the camera-motion
+averages), renders the test views (a) once per pixel with the filter's parameters as model input
+and (b) by Monte Carlo with N kernel samples (lens rays or poses along the exposure) per pixel
+through the same model's sharp mode, and scores both against the ground truth (PSNR, SSIM on
+8-bit sRGB). Sharp renders of the same views are timed in the same run, for the one-evaluation /
+sharp time ratio. Writes results/<name>.json, .md and .png (PSNR against seconds per image).
 """
 
 import argparse
@@ -52,6 +55,7 @@ def main() -> None:
                                    formatter_class=argparse.RawDescriptionHelpFormatter)
   cli.add_gin_flags(parser)
   parser.add_argument('--name', required=True)
+  parser.add_argument('--filter', choices=['lens', 'motion'], default='lens')
   parser.add_argument('--mc', default='1,4,16,64,256', help='Monte Carlo rays per pixel')
   parser.add_argument('--mc_large_views', type=int, default=2,
                       help='views scored for N >= 64 (all views for smaller N)')
@@ -59,9 +63,10 @@ def main() -> None:
   config = configs.load_config(args.gin_configs, args.gin_bindings)
   split = cli.load_split(config, 'test')
   model, params, step = cli.load_trained_model(config, split)
-  lens = next(f for f in model.filters if isinstance(f, filters.LensFilter))
-  settings = [s for s in datasets.ground_truth_settings(config.data_dir)
-              if s['kind'] == KIND_OF_SHAPE[lens.aperture_shape]]
+  kernel_type = filters.LensFilter if args.filter == 'lens' else filters.MotionFilter
+  kernel = next(f for f in model.filters if isinstance(f, kernel_type))
+  kind = KIND_OF_SHAPE[kernel.aperture_shape] if args.filter == 'lens' else 'motion'
+  settings = [s for s in datasets.ground_truth_settings(config.data_dir) if s['kind'] == kind]
   chunk = config.render_chunk_size
   base_views = [split.rays(i) for i in range(len(split.names))]
   sharp_fn = train_utils.make_render_fn(model, params)
@@ -71,16 +76,16 @@ def main() -> None:
   results = []
   for setting in settings:
     gt = datasets.load_ground_truth(config.data_dir, setting, len(base_views), config.background)
-    views = [render_command.with_lens(v, setting['F'], setting['A'], split) for v in base_views]
+    views = [with_setting(v, setting, split) for v in base_views]
     one = score(sharp_fn, views, gt, chunk)
     sharp_again = score(sharp_fn, sharp_views, split.images, chunk)  # Side by side, same run.
-    entry = {'setting': setting['name'], 'F': setting['F'], 'A': setting['A'],
-             'blur_px': setting.get('blur_px'), 'ours': one,
+    entry = {'setting': setting['name'], 'parameters': parameters(setting),
+             'blur_px': setting.get('blur_px', setting.get('streak_px_median')), 'ours': one,
              'time_ratio_vs_sharp': one['seconds_per_image'] / sharp_again['seconds_per_image'],
              'monte_carlo': {}}
     for n in [int(x) for x in args.mc.split(',')]:
       k = len(views) if n < 64 else args.mc_large_views
-      mc_fn = train_utils.make_monte_carlo_render_fn(model, params, (lens,), n, seed=n)
+      mc_fn = train_utils.make_monte_carlo_render_fn(model, params, (kernel,), n, seed=n)
       entry['monte_carlo'][n] = dict(score(mc_fn, views[:k], gt[:k], chunk), views=k)
       # Ours on the same views, for a like-for-like comparison where fewer views were scored.
       entry['monte_carlo'][n]['ours_psnr_same_views'] = score(sharp_fn, views[:k], gt[:k],
@@ -89,7 +94,9 @@ def main() -> None:
     print(json.dumps(entry))
 
   summary = {'name': args.name, 'configs': args.gin_configs, 'step': step,
-             'aperture_shape': lens.aperture_shape, 'machine': render_command.machine_name(),
+             'filter': args.filter, 'kernel': type(kernel).__name__,
+             'aperture_shape': getattr(kernel, 'aperture_shape', None),
+             'machine': render_command.machine_name(),
              'sharp_test': sharp, 'settings': results}
   os.makedirs(RESULTS, exist_ok=True)
   stem = os.path.join(RESULTS, args.name)
@@ -99,17 +106,32 @@ def main() -> None:
   write_plot(stem + '.png', summary)
 
 
+def with_setting(rays, setting: dict, split):
+  """Rays carrying a ground-truth setting's filter parameters (dataset units)."""
+  if setting['kind'] == 'motion':
+    return render_command.with_motion(rays, np.asarray(setting['xi'], np.float32), split)
+  return render_command.with_lens(rays, setting['F'], setting['A'], split)
+
+
+def parameters(setting: dict) -> str:
+  if setting['kind'] == 'motion':
+    return 'xi=' + ','.join(f'{x:g}' for x in setting['xi'])
+  return f'F={setting["F"]} A={setting["A"]}'
+
+
 def write_table(path: str, summary: dict) -> None:
   mcs = list(summary['settings'][0]['monte_carlo'])
-  lines = [f'# {summary["name"]}: one-evaluation depth of field vs Monte Carlo', '',
-           f'{summary["aperture_shape"]} aperture, step {summary["step"]}, {summary["machine"]}. '
+  what = (f'{summary["aperture_shape"]} aperture' if summary['filter'] == 'lens'
+          else 'camera motion')
+  lines = [f'# {summary["name"]}: one evaluation vs Monte Carlo vs ground truth', '',
+           f'{what}, step {summary["step"]}, {summary["machine"]}. '
            f'Sharp test PSNR {summary["sharp_test"]["psnr"]:.2f} dB. PSNR in dB against the '
            f'ground truth, mean over test views (MC with N >= 64 on fewer views: see JSON).', '',
-           '| setting | F | A | blur px | ours | ' + ' | '.join(f'MC {n}' for n in mcs)
+           '| setting | parameters | blur px | ours | ' + ' | '.join(f'MC {n}' for n in mcs)
            + ' | ours time / sharp |',
-           '|---|---:|---:|---:|---:|' + '---:|' * len(mcs) + '---:|']
+           '|---|---|---:|---:|' + '---:|' * len(mcs) + '---:|']
   for e in summary['settings']:
-    lines.append(f'| {e["setting"]} | {e["F"]} | {e["A"]} | {e["blur_px"]} | '
+    lines.append(f'| {e["setting"]} | {e["parameters"]} | {e["blur_px"]} | '
                  f'{e["ours"]["psnr"]:.2f} | '
                  + ' | '.join(f'{e["monte_carlo"][n]["psnr"]:.2f}' for n in mcs)
                  + f' | {e["time_ratio_vs_sharp"]:.3f} |')
