@@ -70,10 +70,9 @@ def score_render_folders(config: configs.Config, split: datasets.SceneSplit,
                                               config.background)
     paths = [os.path.join(folder, f'{i:03d}.png') for i in range(len(split.names))]
     renders = datasets.read_images(paths, folder, background)
-    per_view = [dict(name=split.names[i], **evaluation.image_metrics(r, g))
-                for i, (r, g) in enumerate(zip(renders, ground_truth))]
-    means = {k: float(np.mean([v[k] for v in per_view])) for k in ('psnr', 'ssim')}
-    result = {'setting': settings[name], 'renders': folder, 'mean': means, 'views': per_view}
+    result = dict(evaluation.score_images(split.names, renders, ground_truth),
+                  setting=settings[name], renders=folder)
+    means = result['mean']
     out = args.out or os.path.join(folder, f'eval_{name}.json')
     cli.write_text_atomic(out, json.dumps(result, indent=2) + '\n')
     print(f'{name}: PSNR {means["psnr"]:.2f} dB, SSIM {means["ssim"]:.4f} ({folder}) -> {out}')

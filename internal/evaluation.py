@@ -29,8 +29,13 @@ def evaluate_split(
     render_fn: Callable[[camera_utils.Rays], dict], split: datasets.SceneSplit,
     chunk_size: int, desc: str | None = None) -> dict:
   """Per-view and mean metrics of a split's renders against its images."""
-  per_view = [dict(name=name, **image_metrics(out['rgb'], gt))
-              for name, out, gt in zip(split.names, render_views(render_fn, split, chunk_size, desc),
-                                       split.images)]
+  renders = (out['rgb'] for out in render_views(render_fn, split, chunk_size, desc))
+  return score_images(split.names, renders, split.images)
+
+
+def score_images(names, renders, references) -> dict:
+  """{'mean': {psnr, ssim}, 'views': [{name, psnr, ssim}, ...]} of linear-RGB images."""
+  per_view = [dict(name=name, **image_metrics(r, g))
+              for name, r, g in zip(names, renders, references)]
   means = {k: float(np.mean([v[k] for v in per_view])) for k in ('psnr', 'ssim')}
   return {'mean': means, 'views': per_view}
