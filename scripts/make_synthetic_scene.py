@@ -45,6 +45,22 @@ optical axis, A the aperture, in world units:
     `principal_point_offset`).
   - motion: average of pinhole renders at poses T0 exp(s xi^) (internal.se3_blur), s on a
     stratified grid of [-1/2, 1/2], xi = (omega, v) in the camera frame, rotation first.
+  - gaussian_aperture_motion (depth of field and camera motion together): the average over
+    i = 0..n-1 of pinhole renders where render i first moves the camera, T_i = T0 exp(s_i xi^)
+    = [[R_i, c_i], [0, 1]], and then offsets the lens IN THE MOVED CAMERA: centre c_i + R_i a_i,
+    a_i = A (u_i1, u_i2, 0), principal point shifted so that the plane at depth F in front of
+    T_i does not move in its image (every ray of pixel p passes through c_i + F d_i(p), d_i(p)
+    the chief direction of p in T_i, camera-frame z = -1). This is the order of the Monte Carlo
+    renderer (internal.filters.perturb_in_order: MotionFilter, perturb_order 0, moves the chief
+    ray and the camera axes; LensFilter, perturb_order 1, then draws the lens point in the moved
+    camera's lens plane). u_i is lens point i of gaussian_aperture (`gaussian_lens_points`); the
+    exposure time of render i is the stratified midpoint number bitrev(i) (`dof_motion_times`:
+    the base-2 digit reversal of i; n is a power of 4, so this is a permutation), i.e.
+    (u_i1's radial stratum i, time stratum bitrev(i)) is the Hammersley set: every
+    radius-stratum x time-stratum elementary box of n cells holds exactly one render, and the
+    marginals are exactly those of the gaussian_aperture and motion kinds (A = 0 gives the
+    motion kind's set of poses, xi = 0 the gaussian_aperture kind's renders).
+    `--only_gt NAMES` renders just the named settings into an existing scene (see `only_gt`).
 """
 
 import argparse
@@ -228,6 +244,39 @@ def gaussian_lens_points(n: int) -> np.ndarray:
 def stratified_times(n: int) -> np.ndarray:
   """Midpoints of n equal strata of [-1/2, 1/2] (exposure times s)."""
   return (np.arange(n) + 0.5) / n - 0.5
+
+
+def bit_reversal_permutation(n: int) -> np.ndarray:
+  """The base-2 digit reversal of 0..n-1 over log2(n) bits (n a power of 2): a permutation.
+
+  Raises:
+    ValueError: if n is not a power of 2.
+  """
+  if n < 1 or n & (n - 1):
+    raise ValueError(f'bit_reversal_permutation needs a power of 2, got {n}')
+  bits = n.bit_length() - 1
+  i = np.arange(n)
+  out = np.zeros(n, np.int64)
+  for k in range(bits):
+    out |= ((i >> k) & 1) << (bits - 1 - k)
+  return out
+
+
+def dof_motion_times(n: int) -> np.ndarray:
+  """Exposure time of render i of a gaussian_aperture_motion image: stratified_times(n)[bitrev(i)].
+
+  Render i also uses lens point i of `gaussian_lens_points(n)`, whose radius grows with i (its
+  first lattice coordinate is (i + 1/2)/n); pairing the time stratum bitrev(i) with it makes
+  (radius stratum, time stratum) the Hammersley set, whose elementary boxes of n cells each hold
+  one render, and keeps both marginals exactly those of the gaussian_aperture and motion kinds.
+
+  Args:
+    n: number of renders, a power of 2 (the generator's --gt_samples is a power of 4).
+
+  Returns:
+    [n] times s_i in (-1/2, 1/2), a permutation of `stratified_times(n)`.
+  """
+  return stratified_times(n)[bit_reversal_permutation(n)]
 
 
 # ------------------------------------------------------------------------------------------------
@@ -587,6 +636,12 @@ MOTION_TWISTS = {
     'rotation_only': [0.015, 0.03, 0.04, 0.0, 0.0, 0.0],
     'rotation_translation': [0.02, -0.04, 0.03, 0.1, 0.05, 0.1],
 }
+# Depth of field and camera motion together (kind gaussian_aperture_motion): name -> (the
+# gaussian_aperture setting giving F and A, the motion setting giving xi).
+DOF_MOTION_SETTINGS = {
+    'dof_motion_s0': ('dof_gauss_s1', 'motion_s2'),
+    'dof_motion_s1': ('dof_gauss_s4', 'motion_s1'),
+}
 
 
 def gt_settings(test_poses: np.ndarray, camera_angle_x: float, width: int, height: int,
@@ -598,7 +653,7 @@ def gt_settings(test_poses: np.ndarray, camera_angle_x: float, width: int, heigh
     camera_angle_x: horizontal field of view (radians).
     width: image width (px).
     height: image height (px).
-    gt_samples: pinhole renders averaged per Gaussian-aperture / motion image.
+    gt_samples: pinhole renders averaged per Gaussian-aperture / motion / combined image.
     gt_spp: total samples per pixel of each ground-truth image.
 
   Returns:
@@ -655,7 +710,97 @@ def gt_settings(test_poses: np.ndarray, camera_angle_x: float, width: int, heigh
         streak_px_median=round(med, 3), streak_px_max=round(mx, 3),
         streak_px_definition='image distance between the projections of the reference points '
                              'at s = -1/2 and s = 1/2 (median and max over test views)'))
+  by_name = {s['name']: s for s in settings}
+  for k, (name, (lens_name, motion_name)) in enumerate(DOF_MOTION_SETTINGS.items()):
+    lens, motion = by_name[lens_name], by_name[motion_name]
+    settings.append(dict(
+        name=name, kind='gaussian_aperture_motion',
+        description=f'{lens_name} lens ({lens["focus"]} focus) with {motion_name} motion '
+                    f'({motion["description"]})',
+        image_dir=f'gt/dof_motion_s{k}', lens_from=lens_name, motion_from=motion_name,
+        F=lens['F'], A=lens['A'], focus=lens['focus'],
+        A_definition='per-axis standard deviation of the lens point a = A (u1 e_x + u2 e_y), '
+                     'u ~ N(0, I2) (world units), e_x, e_y the axes of the MOVED camera T(s)',
+        xi=motion['xi'], xi_definition=motion['xi_definition'], s_range=motion['s_range'],
+        definition='average over i = 0..n-1 of pinhole renders; render i uses the moved pose '
+                   'T_i = T0 exp(s_i xi^) = [[R_i, c_i], [0, 1]] (motion first), then the lens '
+                   'in that moved camera: centre c_i + R_i a_i, a_i = A (u_i1, u_i2, 0), and '
+                   'the principal point shifted so that every ray of pixel p passes through '
+                   'c_i + F d_i(p), d_i(p) the chief direction of p in T_i (camera-frame z = '
+                   '-1): the plane at depth F in front of T_i stays fixed. Same order as the '
+                   'Monte Carlo renderer (internal/filters.py perturb_in_order: MotionFilter '
+                   'perturb_order 0, then LensFilter perturb_order 1 in the moved camera axes)',
+        renders_averaged=gt_samples, spp=gt_spp, spp_per_render=max(1, gt_spp // gt_samples),
+        blur_px=lens['blur_px'],
+        blur_px_definition=f'of the lens alone (as {lens_name}): {lens["blur_px_definition"]}',
+        streak_px_median=motion['streak_px_median'], streak_px_max=motion['streak_px_max'],
+        streak_px_definition=f'of the motion alone (as {motion_name}): '
+                             f'{motion["streak_px_definition"]}',
+        lens_points='u_i = lens point i of the gaussian_aperture kind: Box-Muller of the '
+                    'Fibonacci lattice ((i + 1/2)/n, frac(i (sqrt5-1)/2)), radii rescaled so '
+                    'mean(|u|^2) = 2 exactly',
+        s_values='s_i = (b(i) + 1/2)/n - 1/2, b(i) the base-2 digit reversal of i over log2(n) '
+                 'bits (a permutation of the motion kind\'s stratified midpoints; with the '
+                 'radial lattice coordinate (i + 1/2)/n of u_i it forms the Hammersley set, '
+                 'one render per elementary radius x time box)',
+        mitsuba='perspective sensor at the pose T_i with its centre moved to c_i + R_i a_i, '
+                'principal_point_offset_x = -a_x f/(F W), principal_point_offset_y = a_y f/(F H)'))
   return settings
+
+
+def lens_shifted_pose(camtoworld: np.ndarray, lens_xy: np.ndarray, focus_depth: float,
+                      camera_angle_x: float, width: int, height: int
+                      ) -> Tuple[np.ndarray, Tuple[float, float]]:
+  """The pinhole camera of one lens point: centre moved by R (a_x, a_y, 0), focus plane fixed.
+
+  Args:
+    camtoworld: [4, 4] OpenGL camera-to-world pose whose lens plane is used (for the
+      gaussian_aperture_motion kind, the MOVED pose T0 exp(s xi^)).
+    lens_xy: [2] lens point (a_x, a_y) in that camera's x/y axes (world units).
+    focus_depth: F, depth of the in-focus plane in front of that camera (world units).
+    camera_angle_x: horizontal field of view (radians).
+    width: image width (px).
+    height: image height (px).
+
+  Returns:
+    ([4, 4] float64 pose, Mitsuba principal point offset (x, y)).
+  """
+  pose = np.array(camtoworld, np.float64)
+  pose[:3, 3] += pose[:3, :3] @ np.array([lens_xy[0], lens_xy[1], 0.0])
+  return pose, principal_point_offset(lens_xy, focus_depth, camera_angle_x, width, height)
+
+
+def gt_render_cameras(setting: Dict[str, Any], camtoworld: np.ndarray, camera_angle_x: float,
+                      width: int, height: int) -> List[Tuple[np.ndarray, Tuple[float, float]]]:
+  """The pinhole cameras whose renders a gaussian_aperture / motion / both image averages.
+
+  Args:
+    setting: a settings dict (kind, renders_averaged and the kind's F, A, xi).
+    camtoworld: [4, 4] OpenGL camera-to-world pose T0 of the test view.
+    camera_angle_x: horizontal field of view (radians).
+    width: image width (px).
+    height: image height (px).
+
+  Returns:
+    renders_averaged (pose [4, 4], principal point offset (x, y)) pairs; render i of the image
+    uses entry i (and sampler seed derive_seed(seed, i)).
+
+  Raises:
+    ValueError: for a kind that is not an average of pinhole renders.
+  """
+  n, kind = setting['renders_averaged'], setting['kind']
+  if kind == 'gaussian_aperture':
+    return [lens_shifted_pose(camtoworld, setting['A'] * u, setting['F'], camera_angle_x, width,
+                              height) for u in gaussian_lens_points(n)]
+  if kind == 'motion':
+    poses = _moved_poses(camtoworld, np.asarray(setting['xi']), stratified_times(n))
+    return [(pose, (0.0, 0.0)) for pose in poses]
+  if kind == 'gaussian_aperture_motion':
+    # Motion first, then the lens in the moved camera (filters.perturb_in_order's order).
+    poses = _moved_poses(camtoworld, np.asarray(setting['xi']), dof_motion_times(n))
+    return [lens_shifted_pose(pose, setting['A'] * u, setting['F'], camera_angle_x, width, height)
+            for pose, u in zip(poses, gaussian_lens_points(n))]
+  raise ValueError(f'{kind!r} is not an average of pinhole renders')
 
 
 def render_gt_image(mi, scenes, setting: Dict[str, Any], camtoworld: np.ndarray,
@@ -666,24 +811,14 @@ def render_gt_image(mi, scenes, setting: Dict[str, Any], camtoworld: np.ndarray,
     sensor = make_sensor(mi, camtoworld, width, height, setting['spp'], camera_angle_x,
                          aperture_radius=setting['A'], focus_depth=setting['F'])
     return render_rgba(mi, scenes, sensor, setting['spp'], seed)
+  if setting['kind'] not in ('gaussian_aperture', 'motion', 'gaussian_aperture_motion'):
+    raise ValueError(f'unknown ground-truth kind {setting["kind"]}')
   spp = setting['spp_per_render']
   total = 0.0
-  if setting['kind'] == 'gaussian_aperture':
-    for j, u in enumerate(gaussian_lens_points(n)):
-      lens = setting['A'] * u
-      pose = np.array(camtoworld, np.float64)
-      pose[:3, 3] += pose[:3, :3] @ np.array([lens[0], lens[1], 0.0])
-      offset = principal_point_offset(lens, setting['F'], camera_angle_x, width, height)
-      sensor = make_sensor(mi, pose, width, height, spp, camera_angle_x,
-                           principal_offset=offset)
-      total = total + render_rgba(mi, scenes, sensor, spp, derive_seed(seed, j))
-  elif setting['kind'] == 'motion':
-    poses = _moved_poses(camtoworld, np.asarray(setting['xi']), stratified_times(n))
-    for j, pose in enumerate(poses):
-      sensor = make_sensor(mi, pose, width, height, spp, camera_angle_x)
-      total = total + render_rgba(mi, scenes, sensor, spp, derive_seed(seed, j))
-  else:
-    raise ValueError(f'unknown ground-truth kind {setting["kind"]}')
+  cameras = gt_render_cameras(setting, camtoworld, camera_angle_x, width, height)
+  for j, (pose, offset) in enumerate(cameras):
+    sensor = make_sensor(mi, pose, width, height, spp, camera_angle_x, principal_offset=offset)
+    total = total + render_rgba(mi, scenes, sensor, spp, derive_seed(seed, j))
   return total / n
 
 
@@ -711,10 +846,16 @@ def parse_args(argv: Optional[Sequence[str]]) -> argparse.Namespace:
   p.add_argument('--gt_spp', type=int, default=1024,
                  help='total samples per pixel of each ground-truth image')
   p.add_argument('--gt_samples', type=int, default=256,
-                 help='pinhole renders averaged per Gaussian-aperture / motion image')
+                 help='pinhole renders averaged per Gaussian-aperture / motion / combined '
+                      'image')
   p.add_argument('--seed', type=int, default=0)
   p.add_argument('--quick', action='store_true',
                  help='tiny run for tests: 16x16, 2/1/1 views, 4 spp, 4 GT renders of 4 spp')
+  p.add_argument('--only_gt', default=None,
+                 help='comma-separated ground-truth setting names (e.g. dof_motion_s0,'
+                      'dof_motion_s1): render only these into the existing scene --out, with '
+                      'its test poses, and add / update their gt/settings.json entries; the '
+                      'other flags must be those of the scene\'s generator (scene.json)')
   args = p.parse_args(argv)
   if args.quick:
     args.width = args.height = 16
@@ -737,6 +878,127 @@ def parse_args(argv: Optional[Sequence[str]]) -> argparse.Namespace:
 
 def _is_power_of_4(n: int) -> bool:
   return n > 0 and n & (n - 1) == 0 and (n.bit_length() - 1) % 2 == 0
+
+
+NOISE_PSNR_DEFINITION = (
+    'per setting: PSNR between test view 0 and a second render of it with other seeds, 8-bit '
+    'sRGB composited over the background')
+
+
+def _render_gt_view(mi, scenes, setting: Dict[str, Any], k: int, i: int, camtoworld: np.ndarray,
+                    args: argparse.Namespace, out: str) -> None:
+  """Writes test view i of setting number k (of `gt_settings`); view 0 also sets its noise.
+
+  The sampler seeds depend only on (args.seed, k, i), so rendering a subset of the settings
+  (`only_gt`) writes the same files as the full generation.
+  """
+  j = k * args.n_test + i
+  cam_x, width, height = CAMERA_ANGLE_X, args.width, args.height
+  rgba8 = to_rgba8(render_gt_image(mi, scenes, setting, camtoworld, cam_x, width, height,
+                                   seed=derive_seed(args.seed, 3, j)))
+  write_png_atomic(os.path.join(out, setting['image_dir'], f'r_{i:03d}.png'), rgba8)
+  if i == 0:  # Monte Carlo noise of this setting: test view 0 again with other seeds.
+    again = to_rgba8(render_gt_image(mi, scenes, setting, camtoworld, cam_x, width, height,
+                                     seed=derive_seed(args.seed, 4, j)))
+    setting['noise_psnr_db'] = round(psnr8(composite_srgb8(rgba8), composite_srgb8(again)), 2)
+
+
+_GENERATOR_PREFIX = ['python', '-m', 'scripts.make_synthetic_scene']
+# Flags that decide the ground truth's files; --only_gt needs them equal to the scene's.
+_GT_FLAGS = ('width', 'height', 'n_test', 'gt_spp', 'gt_samples', 'seed')
+
+
+def only_gt(args: argparse.Namespace, names: Sequence[str]) -> List[Dict[str, Any]]:
+  """Renders only the named ground-truth settings into the existing scene args.out.
+
+  Reuses the scene's test poses (transforms_test.json), checks that the flags and every other
+  settings entry agree with what this generator computes for the scene (so the result equals a
+  full regeneration's files), writes the settings' images, then replaces their entries in
+  gt/settings.json (appending new ones in `gt_settings` order) with one atomic write. Nothing
+  else is touched.
+
+  Args:
+    args: parsed flags (args.out the scene directory).
+    names: setting names of `gt_settings`.
+
+  Returns:
+    The rendered settings' entries.
+
+  Raises:
+    errors.FilteredNerfError: for unknown names, a missing scene, or flags or settings that
+      disagree with the scene.
+  """
+  from tqdm import tqdm  # pylint: disable=g-import-not-at-top
+  out = args.out
+  t_start = time.time()
+  scene_path = os.path.join(out, 'scene.json')
+  settings_path = os.path.join(out, 'gt', 'settings.json')
+  test_path = os.path.join(out, 'transforms_test.json')
+  for path in (scene_path, settings_path, test_path):
+    if not os.path.isfile(path):
+      raise errors.FilteredNerfError(f'--only_gt: {path} does not exist (generate the scene '
+                                     'first)')
+  with open(scene_path) as f:
+    scene = json.load(f)
+  tokens = shlex.split(scene.get('generator', ''))
+  if tokens[:3] != _GENERATOR_PREFIX:
+    raise errors.FilteredNerfError(f'--only_gt: {scene_path} has no generator command line')
+  original = parse_args(tokens[3:])
+  differ = [flag for flag in _GT_FLAGS if getattr(args, flag) != getattr(original, flag)]
+  if differ:
+    raise errors.FilteredNerfError(
+        f'--only_gt: flags {differ} differ from the scene\'s generator '
+        f'({scene["generator"]}); pass the same flags')
+  with open(test_path) as f:
+    test_meta = json.load(f)
+  cam_x = test_meta['camera_angle_x']
+  test_poses = np.array([frame['transform_matrix'] for frame in test_meta['frames']], np.float64)
+  if cam_x != CAMERA_ANGLE_X or len(test_poses) != args.n_test:
+    raise errors.FilteredNerfError(f'--only_gt: {test_path} does not match the generator '
+                                   f'(camera_angle_x {cam_x}, {len(test_poses)} frames)')
+  with open(settings_path) as f:
+    gt_json = json.load(f)
+  if gt_json.get('image_size') != [args.width, args.height]:
+    raise errors.FilteredNerfError(f'--only_gt: {settings_path} image_size '
+                                   f'{gt_json.get("image_size")} != {[args.width, args.height]}')
+  full = gt_settings(test_poses, cam_x, args.width, args.height, args.gt_samples, args.gt_spp)
+  index = {s['name']: k for k, s in enumerate(full)}
+  unknown = [n for n in names if n not in index]
+  if unknown or not names:
+    raise errors.FilteredNerfError(f'--only_gt: unknown setting names {unknown} (known: '
+                                   f'{", ".join(index)})')
+  existing = gt_json['settings']
+  for entry in existing:
+    if entry['name'] in names:
+      continue
+    if entry['name'] not in index:
+      raise errors.FilteredNerfError(f'--only_gt: {settings_path} has a setting '
+                                     f'{entry["name"]!r} this generator does not make')
+    kept = {key: value for key, value in entry.items() if key != 'noise_psnr_db'}
+    if kept != full[index[entry['name']]]:
+      raise errors.FilteredNerfError(
+          f'--only_gt: {settings_path} entry {entry["name"]!r} differs from what this '
+          'generator computes for the scene; regenerate the whole scene instead')
+
+  mi = _mi()
+  if scene.get('mitsuba_version') != mi.__version__:
+    print(f'warning: the scene was rendered with Mitsuba {scene.get("mitsuba_version")}, this '
+          f'is {mi.__version__}', flush=True)
+  scenes = build_scenes(mi)
+  chosen = sorted({index[n] for n in names})
+  jobs = [(k, i) for k in chosen for i in range(args.n_test)]
+  for k, i in tqdm(jobs, desc='ground truth', mininterval=5.0):
+    _render_gt_view(mi, scenes, full[k], k, i, test_poses[i], args, out)
+
+  rendered = {full[k]['name']: full[k] for k in chosen}
+  merged = [rendered.pop(e['name']) if e['name'] in rendered else e for e in existing]
+  merged += [full[k] for k in chosen if full[k]['name'] in rendered]
+  gt_json['settings'] = merged
+  gt_json.setdefault('noise_psnr_definition', NOISE_PSNR_DEFINITION)
+  write_json_atomic(settings_path, gt_json)
+  print(f'rendered {", ".join(full[k]["name"] for k in chosen)} into {out} in '
+        f'{time.time() - t_start:.1f} s', flush=True)
+  return [full[k] for k in chosen]
 
 
 def generate(args: argparse.Namespace, command_line: str) -> Dict[str, Any]:
@@ -783,18 +1045,10 @@ def generate(args: argparse.Namespace, command_line: str) -> Dict[str, Any]:
       'image_size': [width, height], 'camera_angle_x': cam_x,
       'focal_px': focal_px(cam_x, width), 'settings': settings}
   write_json_atomic(os.path.join(out, 'gt', 'settings.json'), gt_json)
-  gt_jobs = [(s, i) for s in settings for i in range(args.n_test)]
-  for j, (setting, i) in enumerate(tqdm(gt_jobs, desc='ground truth', mininterval=5.0)):
-    rgba8 = to_rgba8(render_gt_image(mi, scenes, setting, poses['test'][i], cam_x, width, height,
-                                     seed=derive_seed(args.seed, 3, j)))
-    write_png_atomic(os.path.join(out, setting['image_dir'], f'r_{i:03d}.png'), rgba8)
-    if i == 0:  # Monte Carlo noise of this setting: test view 0 again with other seeds.
-      again = to_rgba8(render_gt_image(mi, scenes, setting, poses['test'][i], cam_x, width,
-                                       height, seed=derive_seed(args.seed, 4, j)))
-      setting['noise_psnr_db'] = round(psnr8(composite_srgb8(rgba8), composite_srgb8(again)), 2)
-  gt_json['noise_psnr_definition'] = (
-      'per setting: PSNR between test view 0 and a second render of it with other seeds, 8-bit '
-      'sRGB composited over the background')
+  gt_jobs = [(k, i) for k in range(len(settings)) for i in range(args.n_test)]
+  for k, i in tqdm(gt_jobs, desc='ground truth', mininterval=5.0):
+    _render_gt_view(mi, scenes, settings[k], k, i, poses['test'][i], args, out)
+  gt_json['noise_psnr_definition'] = NOISE_PSNR_DEFINITION
   write_json_atomic(os.path.join(out, 'gt', 'settings.json'), gt_json)
 
   all_poses = np.concatenate(list(poses.values()))
@@ -843,7 +1097,10 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
   argv = sys.argv[1:] if argv is None else list(argv)
   try:
     args = parse_args(argv)
-    generate(args, 'python -m scripts.make_synthetic_scene ' + shlex.join(argv))
+    if args.only_gt is not None:
+      only_gt(args, [name for name in args.only_gt.split(',') if name])
+    else:
+      generate(args, 'python -m scripts.make_synthetic_scene ' + shlex.join(argv))
   except errors.FilteredNerfError as e:
     print(f'error: {e}', file=sys.stderr)
     return 1

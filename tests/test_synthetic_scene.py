@@ -1,4 +1,5 @@
-"""Tests for scripts/make_synthetic_scene.py: camera conventions, lens shear, committed data."""
+"""Tests for scripts/make_synthetic_scene.py: camera conventions, lens shear, the combined
+lens-and-motion kernel, committed data."""
 
 import json
 import os
@@ -197,14 +198,14 @@ def _check_scene_dir(scene_dir, n_expected=None):
   with open(os.path.join(scene_dir, 'gt', 'settings.json')) as f:
     settings = json.load(f)['settings']
   kinds = {s['kind'] for s in settings}
-  assert kinds == {'thinlens_disk', 'gaussian_aperture', 'motion'}
+  assert kinds == {'thinlens_disk', 'gaussian_aperture', 'motion', 'gaussian_aperture_motion'}
   for s in settings:
     for i in range(len(transforms['test']['frames'])):
       assert os.path.isfile(os.path.join(scene_dir, s['image_dir'], f'r_{i:03d}.png')), s['name']
-    assert s['renders_averaged'] >= 1 and s['spp'] >= 1
-    if s['kind'] == 'motion':
-      assert len(s['xi']) == 6 and s['s_range'] == [-0.5, 0.5]
-    else:
+    assert s['renders_averaged'] >= 1 and s['spp'] >= 1 and 'noise_psnr_db' in s
+    if s['kind'] in ('motion', 'gaussian_aperture_motion'):
+      assert len(s['xi']) == 6 and s['s_range'] == [-0.5, 0.5] and 'streak_px_median' in s
+    if s['kind'] != 'motion':
       assert s['F'] > 0 and s['A'] > 0 and 'blur_px' in s
   leftovers = [n for _, _, files in os.walk(scene_dir) for n in files if n.startswith('.tmp_')]
   assert not leftovers
@@ -245,4 +246,172 @@ def test_quick_generation_writes_all_files(tmp_path):
   assert mss.main(['--out', out, '--quick']) == 0
   scene, settings, _ = _check_scene_dir(out, {'train': 2, 'val': 1, 'test': 1})
   assert scene['image_size'] == [16, 16]
-  assert len(settings) == 16
+  assert len(settings) == 18
+  # --only_gt re-renders settings into the existing scene and gives the full generation's files.
+  settings_path = os.path.join(out, 'gt', 'settings.json')
+  with open(settings_path, 'rb') as f:
+    full_json = f.read()
+  names = ['dof_motion_s0', 'dof_motion_s1']
+  images = {}
+  for name in names:
+    path = os.path.join(out, 'gt', name, 'r_000.png')
+    with open(path, 'rb') as f:
+      images[path] = f.read()
+    os.remove(path)
+  meta = json.loads(full_json)
+  meta['settings'] = [s for s in meta['settings'] if s['name'] not in names]
+  mss.write_json_atomic(settings_path, meta)
+  with open(os.path.join(out, 'gt', 'dof_gauss_s0', 'r_000.png'), 'rb') as f:
+    untouched = f.read()
+  assert mss.main(['--out', out, '--quick', '--only_gt', ','.join(names)]) == 0
+  with open(settings_path, 'rb') as f:
+    assert f.read() == full_json
+  for path, data in images.items():
+    with open(path, 'rb') as f:
+      assert f.read() == data, path
+  with open(os.path.join(out, 'gt', 'dof_gauss_s0', 'r_000.png'), 'rb') as f:
+    assert f.read() == untouched
+  _check_scene_dir(out, {'train': 2, 'val': 1, 'test': 1})
+  # Flags that would change the ground truth, and unknown names, are refused.
+  assert mss.main(['--out', out, '--quick', '--seed', '1', '--only_gt', names[0]]) == 1
+  assert mss.main(['--out', out, '--quick', '--only_gt', 'dof_motion_s9']) == 1
+
+
+def _pixel_rays(c2w, pixels, width, height, offset=(0.0, 0.0)):
+  """Rays (origins, directions with camera-frame z = -1) of continuous pixel coordinates [N, 2]
+  of a pinhole camera with a Mitsuba principal point offset (see `principal_point_offset`)."""
+  f = mss.focal_px(mss.CAMERA_ANGLE_X, width)
+  d_cam = np.stack([(pixels[:, 0] - width / 2 + offset[0] * width) / f,
+                    -(pixels[:, 1] - height / 2 + offset[1] * height) / f,
+                    -np.ones(len(pixels))], -1)
+  return np.broadcast_to(c2w[:3, 3], d_cam.shape), d_cam @ c2w[:3, :3].T
+
+
+def _combined_setting(focus, aperture, xi, n):
+  return {'kind': 'gaussian_aperture_motion', 'renders_averaged': n, 'F': focus, 'A': aperture,
+          'xi': list(xi)}
+
+
+_C2W = mss.look_at_opengl(np.array([3.0, -2.0, 1.8]), np.zeros(3), np.array([0.0, 0.0, 1.0]))
+
+
+def test_dof_motion_times_pair_lens_radius_and_time_as_hammersley():
+  for n in [1, 4, 16, 256]:
+    s = mss.dof_motion_times(n)
+    np.testing.assert_allclose(np.sort(s), mss.stratified_times(n))  # A permutation.
+    radius_stratum, time_stratum = np.arange(n), np.round((s + 0.5) * n - 0.5).astype(int)
+    bits = n.bit_length() - 1
+    for k in range(bits + 1):  # Every elementary box of n cells holds exactly one render.
+      box = (radius_stratum >> (bits - k)) * (1 << (bits - k)) + (time_stratum >> k)
+      assert len(set(box.tolist())) == n, (n, k)
+  u, s = mss.gaussian_lens_points(256), mss.dof_motion_times(256)
+  # Lens point and time are nearly uncorrelated.
+  assert np.abs(u.T @ s / 256 / np.std(s)).max() < 0.01
+  with pytest.raises(ValueError):
+    mss.dof_motion_times(12)
+
+
+def test_dof_motion_reduces_to_motion_at_zero_aperture_and_to_gaussian_at_zero_twist():
+  width, height, n = 24, 16, 16
+  xi = [0.03, -0.05, 0.04, 0.2, 0.1, -0.15]
+  motion = mss.gt_render_cameras({'kind': 'motion', 'renders_averaged': n, 'xi': xi}, _C2W,
+                                 mss.CAMERA_ANGLE_X, width, height)
+  combined = mss.gt_render_cameras(_combined_setting(3.1, 0.0, xi, n), _C2W, mss.CAMERA_ANGLE_X,
+                                   width, height)
+  # A = 0: the same poses as the motion kind, in another order, and no principal point shift.
+  matched = []
+  for pose, offset in combined:
+    assert offset == (0.0, 0.0)
+    dist = [np.abs(pose - other).max() for other, _ in motion]
+    matched.append(int(np.argmin(dist)))
+    assert min(dist) < 1e-12
+  assert sorted(matched) == list(range(n))
+  # xi = 0: exactly the gaussian_aperture kind's cameras, in the same order (same seeds).
+  gauss = mss.gt_render_cameras({'kind': 'gaussian_aperture', 'renders_averaged': n, 'F': 3.1,
+                                 'A': 0.2}, _C2W, mss.CAMERA_ANGLE_X, width, height)
+  combined = mss.gt_render_cameras(_combined_setting(3.1, 0.2, [0.0] * 6, n), _C2W,
+                                   mss.CAMERA_ANGLE_X, width, height)
+  for (pose, offset), (pose_g, offset_g) in zip(combined, gauss):
+    np.testing.assert_array_equal(pose, pose_g)
+    assert offset == offset_g
+  # Both on: the cameras differ from either (the check above can fail).
+  both = mss.gt_render_cameras(_combined_setting(3.1, 0.2, xi, n), _C2W, mss.CAMERA_ANGLE_X,
+                               width, height)
+  assert min(np.abs(p - q).max() for (p, _), (q, _) in zip(both, gauss)) > 1e-3
+  assert min(np.abs(p - q[0]).max() for p, _ in both for q in motion) > 1e-3
+
+
+def test_dof_motion_cameras_are_the_monte_carlo_renderers_rays():
+  """A Monte Carlo ray of perturb_in_order (motion, then the lens in the moved camera) is the ray
+  of the same pixel in the ground-truth camera for its exposure time and lens point."""
+  import jax  # pylint: disable=g-import-not-at-top
+  from internal import camera_utils, filters, se3_blur  # pylint: disable=g-import-not-at-top
+  width, height, focus, aperture = 32, 24, 3.2, 0.3
+  xi = np.array([0.25, -0.3, 0.2, 0.3, 0.1, -0.2])  # Large, so that the order matters.
+  rng = np.random.default_rng(0)
+  pixels = rng.uniform([0, 0], [width, height], (64, 2))
+  origins, directions = _pixel_rays(_C2W, pixels, width, height)
+  n = len(pixels)
+  with jax.enable_x64(True):
+    rays = camera_utils.Rays(
+        origins=np.array(origins), directions=directions,
+        viewdirs=directions / np.linalg.norm(directions, axis=-1, keepdims=True),
+        radii=np.full((n, 1), 0.01), near=np.full((n, 1), 2.0), far=np.full((n, 1), 6.0),
+        cam_rotation=np.broadcast_to(_C2W[:3, :3], (n, 3, 3)),
+        lens=np.tile([focus, aperture], (n, 1)), motion=np.tile(xi, (n, 1)))
+    lens_filter = filters.LensFilter(aperture_shape='gaussian').with_scene(2.0, 6.0, 1.0)
+    motion_filter = filters.MotionFilter().with_scene(2.0, 6.0, 1.0)
+    mc = filters.perturb_in_order((lens_filter, motion_filter), jax.random.PRNGKey(3), rays)
+    mc_origins, mc_directions = np.asarray(mc.origins), np.asarray(mc.directions)
+    # Each ray's exposure time, from its moved camera axes R exp(s omega).
+    omega = np.asarray(se3_blur.so3_log(_C2W[:3, :3].T @ np.asarray(mc.cam_rotation)))
+    s = omega @ xi[:3] / (xi[:3] @ xi[:3])
+  assert np.abs(s).max() <= 0.5 and np.std(s) > 0.1
+  moved = mss._moved_poses(_C2W, xi, s)
+  for k in range(n):
+    lens = mc_origins[k] - moved[k, :3, 3]
+    lens_cam = moved[k, :3, :3].T @ lens
+    # The lens point lies in the MOVED camera's lens plane (a lens applied before the motion,
+    # in T0's plane, would be off it by ~|s omega| |a|).
+    assert abs(lens_cam[2]) < 1e-9
+    pose, offset = mss.lens_shifted_pose(moved[k], lens_cam[:2], focus, mss.CAMERA_ANGLE_X,
+                                         width, height)
+    gt_origin, gt_direction = _pixel_rays(pose, pixels[k:k + 1], width, height, offset)
+    np.testing.assert_allclose(gt_origin[0], mc_origins[k], atol=1e-9)
+    np.testing.assert_allclose(gt_direction[0], mc_directions[k], atol=1e-9)
+  # gt_render_cameras builds its cameras the same way, at its own times and lens points.
+  cams = mss.gt_render_cameras(_combined_setting(focus, aperture, xi, 4), _C2W,
+                               mss.CAMERA_ANGLE_X, width, height)
+  moved = mss._moved_poses(_C2W, xi, mss.dof_motion_times(4))
+  for (pose, offset), m, u in zip(cams, moved, mss.gaussian_lens_points(4)):
+    expected = mss.lens_shifted_pose(m, aperture * u, focus, mss.CAMERA_ANGLE_X, width, height)
+    np.testing.assert_array_equal(pose, expected[0])
+    assert offset == expected[1]
+
+
+@needs_mitsuba
+def test_dof_motion_renders_reduce_to_motion_and_gaussian_aperture():
+  """Small renders of the real scene: the combined kind at xi = 0 is the gaussian_aperture image
+  (bit for bit) and at A = 0 the motion image (up to Monte Carlo noise)."""
+  mi = mss._mi()
+  scenes = mss.build_scenes(mi)
+  width = height = 16
+  c2w = mss.look_at_opengl(np.array([2.8, -2.4, 1.9]), np.zeros(3), np.array([0.0, 0.0, 1.0]))
+  xi = [0.0, 0.0, 0.0, 0.5, 0.2, 0.0]
+  common = {'renders_averaged': 16, 'spp_per_render': 16, 'spp': 256}
+
+  def render(seed=7, **setting):
+    return mss.render_gt_image(mi, scenes, dict(common, **setting), c2w, mss.CAMERA_ANGLE_X,
+                               width, height, seed=seed)
+
+  gauss = render(kind='gaussian_aperture', F=3.5, A=0.2)
+  np.testing.assert_array_equal(
+      render(kind='gaussian_aperture_motion', F=3.5, A=0.2, xi=[0.0] * 6), gauss)
+  # A = 0 renders the motion kind's poses with other sampler seeds: the two differ by about as
+  # much as the motion image and itself with other seeds do, far less than motion blur does.
+  motion = render(kind='motion', xi=xi)
+  noise = np.abs(render(seed=8, kind='motion', xi=xi) - motion).mean()
+  blur = np.abs(render(kind='motion', xi=[0.0] * 6) - motion).mean()
+  assert noise < 0.2 * blur, (noise, blur)
+  error = np.abs(render(kind='gaussian_aperture_motion', F=3.5, A=0.0, xi=xi) - motion).mean()
+  assert error < 2 * noise, (error, noise)
