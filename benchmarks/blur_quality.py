@@ -16,7 +16,6 @@ sharp time ratio. Writes results/<name>.json, .md and .png (PSNR against seconds
 import argparse
 import json
 import os
-import time
 
 import matplotlib
 matplotlib.use('Agg')
@@ -29,7 +28,6 @@ from internal import configs
 from internal import datasets
 from internal import evaluation
 from internal import filters
-from internal import models
 from internal import train_utils
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -37,25 +35,13 @@ RESULTS = os.path.join(REPO, 'benchmarks', 'results')
 KIND_OF_SHAPE = {'gaussian': 'gaussian_aperture', 'disk': 'thinlens_disk'}
 
 
-def score(render_fn, views, ground_truth, chunk_size):
-  """Mean PSNR/SSIM over the views and the median seconds per image (first call excluded)."""
-  metrics, seconds = [], []
-  for rays, gt in zip(views, ground_truth):
-    start = time.perf_counter()
-    out = models.render_image(render_fn, rays, chunk_size)
-    seconds.append(time.perf_counter() - start)
-    metrics.append(evaluation.image_metrics(out['rgb'], gt))
-  return {'psnr': float(np.mean([m['psnr'] for m in metrics])),
-          'ssim': float(np.mean([m['ssim'] for m in metrics])),
-          'seconds_per_image': float(np.median(seconds[1:] or seconds))}
-
-
 def main() -> None:
   parser = argparse.ArgumentParser(description=__doc__,
                                    formatter_class=argparse.RawDescriptionHelpFormatter)
   cli.add_gin_flags(parser)
   parser.add_argument('--name', required=True)
-  parser.add_argument('--filter', choices=['lens', 'motion'], default='lens')
+  parser.add_argument('--filter', choices=['lens', 'motion', 'both'], default='lens',
+                      help='both: lens and motion together (a model with both filters)')
   parser.add_argument('--mc', default='1,4,16,64,256', help='Monte Carlo rays per pixel')
   parser.add_argument('--mc_large_views', type=int, default=2,
                       help='views scored for N >= 64 (all views for smaller N)')
@@ -63,39 +49,41 @@ def main() -> None:
   config = configs.load_config(args.gin_configs, args.gin_bindings)
   split = cli.load_split(config, 'test')
   model, params, step = cli.load_trained_model(config, split)
-  kernel_type = filters.LensFilter if args.filter == 'lens' else filters.MotionFilter
-  kernel = next(f for f in model.filters if isinstance(f, kernel_type))
-  kind = KIND_OF_SHAPE[kernel.aperture_shape] if args.filter == 'lens' else 'motion'
+  kernels = filter_kernels(model, args.filter)
+  kind = ground_truth_kind(kernels)
   settings = [s for s in datasets.ground_truth_settings(config.data_dir) if s['kind'] == kind]
   chunk = config.render_chunk_size
   base_views = [split.rays(i) for i in range(len(split.names))]
   sharp_fn = train_utils.make_render_fn(model, params)
   sharp_views = base_views  # Rays without lens parameters render with the identity (A = 0).
-  sharp = score(sharp_fn, sharp_views, split.images, chunk)
+  sharp = evaluation.time_and_score(sharp_fn, sharp_views, split.images, chunk)
 
   results = []
   for setting in settings:
     gt = datasets.load_ground_truth(config.data_dir, setting, len(base_views), config.background)
     views = [with_setting(v, setting, split) for v in base_views]
-    one = score(sharp_fn, views, gt, chunk)
-    sharp_again = score(sharp_fn, sharp_views, split.images, chunk)  # Side by side, same run.
+    one = evaluation.time_and_score(sharp_fn, views, gt, chunk)
+    # Side by side, same run.
+    sharp_again = evaluation.time_and_score(sharp_fn, sharp_views, split.images, chunk)
     entry = {'setting': setting['name'], 'parameters': parameters(setting),
              'blur_px': setting.get('blur_px', setting.get('streak_px_median')), 'ours': one,
              'time_ratio_vs_sharp': one['seconds_per_image'] / sharp_again['seconds_per_image'],
              'monte_carlo': {}}
     for n in [int(x) for x in args.mc.split(',')]:
       k = len(views) if n < 64 else args.mc_large_views
-      mc_fn = train_utils.make_monte_carlo_render_fn(model, params, (kernel,), n, seed=n)
-      entry['monte_carlo'][n] = dict(score(mc_fn, views[:k], gt[:k], chunk), views=k)
+      mc_fn = train_utils.make_monte_carlo_render_fn(model, params, kernels, n, seed=n)
+      entry['monte_carlo'][n] = dict(
+          evaluation.time_and_score(mc_fn, views[:k], gt[:k], chunk), views=k)
       # Ours on the same views, for a like-for-like comparison where fewer views were scored.
-      entry['monte_carlo'][n]['ours_psnr_same_views'] = score(sharp_fn, views[:k], gt[:k],
-                                                              chunk)['psnr']
+      entry['monte_carlo'][n]['ours_psnr_same_views'] = evaluation.time_and_score(
+          sharp_fn, views[:k], gt[:k], chunk)['psnr']
     results.append(entry)
     print(json.dumps(entry))
 
   summary = {'name': args.name, 'configs': args.gin_configs, 'step': step,
-             'filter': args.filter, 'kernel': type(kernel).__name__,
-             'aperture_shape': getattr(kernel, 'aperture_shape', None),
+             'filter': args.filter, 'kernel': '+'.join(type(k).__name__ for k in kernels),
+             'aperture_shape': next((k.aperture_shape for k in kernels
+                                     if isinstance(k, filters.LensFilter)), None),
              'machine': render_command.machine_name(),
              'sharp_test': sharp, 'settings': results}
   os.makedirs(RESULTS, exist_ok=True)
@@ -106,23 +94,51 @@ def main() -> None:
   write_plot(stem + '.png', summary)
 
 
+def filter_kernels(model, which: str) -> tuple:
+  """The model's filters that `--filter` names ('lens', 'motion' or 'both')."""
+  types = {'lens': (filters.LensFilter,), 'motion': (filters.MotionFilter,),
+           'both': (filters.LensFilter, filters.MotionFilter)}[which]
+  kernels = tuple(f for f in model.filters if isinstance(f, types))
+  if len(kernels) != len(types):
+    raise SystemExit(f'--filter {which}: the model has filters '
+                     f'{[type(f).__name__ for f in model.filters]}')
+  return kernels
+
+
+def ground_truth_kind(kernels: tuple) -> str:
+  """The settings.json kind that renders the kernels' blur."""
+  lens = next((k for k in kernels if isinstance(k, filters.LensFilter)), None)
+  if lens is None:
+    return 'motion'
+  if len(kernels) == 1:
+    return KIND_OF_SHAPE[lens.aperture_shape]
+  if lens.aperture_shape != 'gaussian':
+    raise SystemExit('--filter both: ground truth exists for the Gaussian aperture only')
+  return 'gaussian_aperture_motion'
+
+
 def with_setting(rays, setting: dict, split):
   """Rays carrying a ground-truth setting's filter parameters (dataset units)."""
-  if setting['kind'] == 'motion':
-    return render_command.with_motion(rays, np.asarray(setting['xi'], np.float32), split)
-  return render_command.with_lens(rays, setting['F'], setting['A'], split)
+  if 'xi' in setting:
+    rays = render_command.with_motion(rays, np.asarray(setting['xi'], np.float32), split)
+  if 'A' in setting:
+    rays = render_command.with_lens(rays, setting['F'], setting['A'], split)
+  return rays
 
 
 def parameters(setting: dict) -> str:
-  if setting['kind'] == 'motion':
-    return 'xi=' + ','.join(f'{x:g}' for x in setting['xi'])
-  return f'F={setting["F"]} A={setting["A"]}'
+  text = []
+  if 'A' in setting:
+    text.append(f'F={setting["F"]} A={setting["A"]}')
+  if 'xi' in setting:
+    text.append('xi=' + ','.join(f'{x:g}' for x in setting['xi']))
+  return ' '.join(text)
 
 
 def write_table(path: str, summary: dict) -> None:
   mcs = list(summary['settings'][0]['monte_carlo'])
-  what = (f'{summary["aperture_shape"]} aperture' if summary['filter'] == 'lens'
-          else 'camera motion')
+  what = {'lens': f'{summary["aperture_shape"]} aperture', 'motion': 'camera motion',
+          'both': f'{summary["aperture_shape"]} aperture and camera motion'}[summary['filter']]
   lines = [f'# {summary["name"]}: one evaluation vs Monte Carlo vs ground truth', '',
            f'{what}, step {summary["step"]}, {summary["machine"]}. '
            f'Sharp test PSNR {summary["sharp_test"]["psnr"]:.2f} dB. PSNR in dB against the '

@@ -94,3 +94,32 @@ def pos_enc(x: jax.Array, min_deg: int, max_deg: int, append_identity: bool = Tr
 def identity_basis() -> np.ndarray:
   """The coordinate axes as an encoding basis, [3, 3]: Mip-NeRF's diagonal IPE."""
   return np.eye(3, dtype=np.float32)
+
+
+def icosahedron_basis(subdivisions: int = 2) -> np.ndarray:
+  """Directions of a subdivided icosahedron as an encoding basis, [3, D], one per antipodal pair.
+
+  Every face of the regular icosahedron is split into subdivisions^2 triangles; their vertices,
+  projected onto the unit sphere with antipodes merged, give D = 6, 21, 46, ... directions for 1,
+  2, 3, ... subdivisions (Mip-NeRF 360's basis for 2). Unlike the coordinate axes they sample
+  every orientation, so a flat or elongated Gaussian (a lens beam, a motion streak) keeps its
+  shape in the encoding: the variance along each direction is b^T Sigma b. The set is a tight
+  frame: sum_b b b^T = (D / 3) I.
+  """
+  phi = (1 + np.sqrt(5)) / 2
+  vertices = np.array([[-1, phi, 0], [1, phi, 0], [-1, -phi, 0], [1, -phi, 0],
+                       [0, -1, phi], [0, 1, phi], [0, -1, -phi], [0, 1, -phi],
+                       [phi, 0, -1], [phi, 0, 1], [-phi, 0, -1], [-phi, 0, 1]], np.float64)
+  edge = np.min([np.linalg.norm(vertices[0] - v) for v in vertices[1:]])
+  faces = [(i, j, k) for i in range(12) for j in range(i + 1, 12) for k in range(j + 1, 12)
+           if all(np.isclose(np.linalg.norm(vertices[a] - vertices[b]), edge)
+                  for a, b in ((i, j), (j, k), (i, k)))]
+  n = subdivisions
+  points = [(i * vertices[a] + j * vertices[b] + (n - i - j) * vertices[c]) / n
+            for a, b, c in faces for i in range(n + 1) for j in range(n + 1 - i)]
+  directions = []
+  for p in points:
+    p = p / np.linalg.norm(p)
+    if not any(abs(np.dot(p, q)) > 1 - 1e-6 for q in directions):
+      directions.append(p)
+  return np.array(directions, np.float32).T

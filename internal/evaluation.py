@@ -1,5 +1,6 @@
 """Rendering a split's views and scoring them (DESIGN.md section 7: 8-bit sRGB PSNR and SSIM)."""
 
+import time
 from typing import Callable, Iterator
 
 import numpy as np
@@ -39,3 +40,33 @@ def score_images(names, renders, references) -> dict:
               for name, r, g in zip(names, renders, references)]
   means = {k: float(np.mean([v[k] for v in per_view])) for k in ('psnr', 'ssim')}
   return {'mean': means, 'views': per_view}
+
+
+def time_and_score(
+    render_fn: Callable[[camera_utils.Rays], dict], views: list[camera_utils.Rays],
+    references: list[np.ndarray], chunk_size: int,
+    finish: Callable[[dict, int], np.ndarray] | None = None) -> dict[str, float]:
+  """Renders views, scores them against references and times them.
+
+  Args:
+    render_fn: chunk renderer (see models.render_image).
+    views: rays [H, W, ...] per view.
+    references: linear RGB [H, W, 3] per view.
+    chunk_size: rays per render_fn call.
+    finish: optional post-process (rendering, view index) -> linear RGB [H, W, 3], timed as
+      part of the render; by default the rendering's 'rgb'.
+
+  Returns:
+    Mean 'psnr' and 'ssim' over the views, and the median 'seconds_per_image' over the views
+    after the first (whose time includes compilation; it is used alone if it is the only one).
+  """
+  metrics, seconds = [], []
+  for index, (rays, reference) in enumerate(zip(views, references)):
+    start = time.perf_counter()
+    out = models.render_image(render_fn, rays, chunk_size)
+    rgb = out['rgb'] if finish is None else finish(out, index)
+    seconds.append(time.perf_counter() - start)
+    metrics.append(image_metrics(rgb, reference))
+  return {'psnr': float(np.mean([m['psnr'] for m in metrics])),
+          'ssim': float(np.mean([m['ssim'] for m in metrics])),
+          'seconds_per_image': float(np.median(seconds[1:] or seconds))}

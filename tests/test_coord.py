@@ -65,3 +65,25 @@ def test_lift_and_diagonalize_projects_the_covariance():
                                                    jnp.array(basis))
   np.testing.assert_allclose(proj_mean, mean @ basis, rtol=1e-5)
   np.testing.assert_allclose(proj_var, np.diag(basis.T @ cov @ basis), rtol=1e-5)
+
+
+@pytest.mark.parametrize('subdivisions,count', [(1, 6), (2, 21), (3, 46)])
+def test_icosahedron_basis_is_a_tight_frame_of_distinct_unit_directions(subdivisions, count):
+  basis = coord.icosahedron_basis(subdivisions)
+  assert basis.shape == (3, count)
+  np.testing.assert_allclose(np.linalg.norm(basis, axis=0), 1, atol=1e-6)
+  cosines = np.abs(basis.T @ basis)[~np.eye(count, dtype=bool)]
+  assert cosines.max() < 1 - 1e-3  # No direction twice, nor its antipode.
+  np.testing.assert_allclose(basis @ basis.T, count / 3 * np.eye(3), atol=1e-5)
+
+
+def test_icosahedron_basis_keeps_a_flat_gaussian_flat():
+  # A disk-shaped covariance (a lens beam) in a plane tilted against the axes: along the axes its
+  # variances are all alike, along the icosahedron's directions they range from ~0 to the disk's.
+  normal = np.array([1.0, 1.0, 1.0]) / np.sqrt(3)
+  disk = np.eye(3) - np.outer(normal, normal)
+  _, axis_var = coord.lift_and_diagonalize(jnp.zeros(3), jnp.asarray(disk), coord.identity_basis())
+  _, ico_var = coord.lift_and_diagonalize(jnp.zeros(3), jnp.asarray(disk),
+                                          coord.icosahedron_basis(2))
+  assert np.ptp(np.asarray(axis_var)) < 1e-6
+  assert np.min(ico_var) < 0.15 and np.max(ico_var) > 0.99

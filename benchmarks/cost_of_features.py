@@ -1,0 +1,256 @@
+"""What a filter costs when a scene does not use it, side by side in one run; and scaling.
+
+  python benchmarks/cost_of_features.py --quick      # CPU, about 3 minutes
+  python benchmarks/cost_of_features.py --gin_bindings="Config.data_dir='...'"   # another scene
+
+Variants (every one with the L2 loss, so only the filters differ; the filtered MLE loss is
+timed as a row of its own):
+  plain            configs/cpu.gin
+  lens_not_enabled configs/dof.gin with Model.filters = (): the lens code exists, the config
+                   does not enable it (must be the same graph as plain)
+  lens             configs/dof.gin, rendered at A = 0, trained with every ray sharp
+  motion           configs/motion.gin, zero twist, every training ray sharp
+  lens_and_motion  configs/dof_motion.gin, both at their identity
+  filtered_mle     configs/cpu.gin with the filtered MLE loss instead of L2
+Each is timed rendering a test view (one evaluation per pixel) and taking training steps,
+round-robin over the variants (medians over rounds), so machine noise hits all alike; FLOPs come
+from XLA's cost analysis of the compiled render and step. Parameters are freshly initialised:
+cost does not depend on what was learnt. Then render time against image size and step time
+against batch size for the plain model. Writes benchmarks/results/<name>.{json,md,png}.
+"""
+
+import argparse
+import dataclasses
+import json
+import os
+import time
+
+import jax
+import matplotlib
+matplotlib.use('Agg')
+import matplotlib.pyplot as plt
+import numpy as np
+
+import render as render_command
+from internal import camera_utils
+from internal import cli
+from internal import configs
+from internal import models
+from internal import train_utils
+
+REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+RESULTS = os.path.join(REPO, 'benchmarks', 'results')
+L2 = "Config.data_loss = 'mse'"
+VARIANTS = {
+    'plain': (['configs/cpu.gin'], [L2]),
+    'lens_not_enabled': (['configs/dof.gin'], [L2, 'Model.filters = ()']),
+    'lens': (['configs/dof.gin'], [L2, 'LensFilter.sharp_fraction = 1.0']),
+    'motion': (['configs/motion.gin'], [L2, 'MotionFilter.sharp_fraction = 1.0']),
+    'lens_and_motion': (['configs/dof_motion.gin'], [L2, 'LensFilter.sharp_fraction = 1.0',
+                                                     'MotionFilter.sharp_fraction = 1.0']),
+    'filtered_mle': (['configs/cpu.gin'], ["Config.data_loss = 'filtered_mle'"]),
+}
+
+
+@dataclasses.dataclass
+class Variant:
+  """One model's compiled render and train step, and its timings."""
+  name: str
+  config: configs.Config
+  model: models.Model
+  render_fn: object
+  step_fn: object
+  state: object
+  batcher: train_utils.RayBatcher
+  view: camera_utils.Rays
+  render_seconds: list = dataclasses.field(default_factory=list)
+  step_seconds: list = dataclasses.field(default_factory=list)
+  flops: dict = dataclasses.field(default_factory=dict)
+
+
+def flops_of(jitted, *args) -> float | None:
+  """XLA's FLOP count of a jitted function's compiled graph for `args` (None if unreported)."""
+  analysis = jitted.lower(*args).compile().cost_analysis()
+  if isinstance(analysis, list):  # Older JAX: one dict per device program.
+    analysis = analysis[0] if analysis else {}
+  return None if not analysis or 'flops' not in analysis else float(analysis['flops'])
+
+
+def build(name: str, gin_configs: list[str], bindings: list[str], batch_size: int | None = None
+          ) -> Variant:
+  config = configs.load_config(gin_configs, bindings)
+  if batch_size is not None:
+    config = dataclasses.replace(config, batch_size=batch_size)
+  mesh = train_utils.make_mesh()
+  train = cli.load_split(config, 'train')
+  test = cli.load_split(config, 'test')
+  model = train_utils.construct_model(config, train)
+  state = train_utils.create_train_state(model, config, mesh)
+  render_fn = train_utils.make_render_fn(model, state.params)
+  step_fn = train_utils.make_train_step(model, config, mesh)
+  batcher = train_utils.RayBatcher(train, config.batch_size, config.seed, mesh)
+  variant = Variant(name, config, model, render_fn, step_fn, state, batcher, test.rays(0))
+  first_chunk = jax.tree_util.tree_map(
+      lambda x: np.asarray(x).reshape((-1,) + x.shape[2:])[:config.render_chunk_size],
+      variant.view)
+  variant.flops = {'render': flops_of(render_fn, first_chunk),
+                   'step': flops_of(step_fn, state, batcher(0))}
+  render_once(variant)  # Compile both before any timing.
+  step_n(variant, 1)
+  return variant
+
+
+def render_once(variant: Variant) -> float:
+  start = time.perf_counter()
+  models.render_image(variant.render_fn, variant.view, variant.config.render_chunk_size)
+  return time.perf_counter() - start
+
+
+def step_n(variant: Variant, num_steps: int) -> float:
+  """Seconds per step over `num_steps` steps (batches prepared outside the timing)."""
+  batches = [variant.batcher(int(variant.state.step) + i) for i in range(num_steps)]
+  jax.block_until_ready(batches)
+  start = time.perf_counter()
+  for batch in batches:
+    variant.state, _ = variant.step_fn(variant.state, batch)
+  jax.block_until_ready(variant.state)
+  return (time.perf_counter() - start) / num_steps
+
+
+def overheads(variants: dict[str, Variant]) -> dict:
+  base = variants['plain']
+  median = lambda xs: float(np.median(xs))
+  out = {}
+  for name, v in variants.items():
+    entry = {'render_seconds': median(v.render_seconds), 'step_seconds': median(v.step_seconds),
+             'render_flops': v.flops['render'], 'step_flops': v.flops['step']}
+    if name != 'plain':
+      # Per-round ratios against the plain model's time in the same round, then the median.
+      entry['render_overhead'] = median(np.array(v.render_seconds)
+                                        / np.array(base.render_seconds)) - 1
+      entry['step_overhead'] = median(np.array(v.step_seconds) / np.array(base.step_seconds)) - 1
+      for what in ('render', 'step'):
+        if v.flops[what] and base.flops[what]:
+          entry[f'{what}_flops_overhead'] = v.flops[what] / base.flops[what] - 1
+    out[name] = entry
+  return out
+
+
+def scaling(sizes: list[int], batches: list[int], rounds: int) -> dict:
+  """Plain-model render time against image size and step time against batch size."""
+  gin_configs, bindings = VARIANTS['plain']
+  base = build('plain', gin_configs, bindings)
+  fx, fy, cx, cy = cli.load_split(base.config, 'test').intrinsics[0]
+  pose = cli.load_split(base.config, 'test').camtoworlds[0]
+  width = base.view.origins.shape[1]
+  render_rows = []
+  for size in sizes:
+    s = size / width
+    base.view = camera_utils.pixel_rays(pose, fx * s, fy * s, cx * s, cy * s, size, size,
+                                        float(base.view.near.flat[0]), float(base.view.far.flat[0]))
+    render_once(base)  # Compilation (the chunk shape is fixed, so only the first size).
+    seconds = float(np.median([render_once(base) for _ in range(rounds)]))
+    render_rows.append({'image_size': size, 'seconds_per_image': seconds,
+                        'rays_per_second': size * size / seconds})
+  step_rows = []
+  for batch_size in batches:
+    v = build(f'batch{batch_size}', gin_configs, bindings, batch_size)
+    seconds = float(np.median([step_n(v, 10) for _ in range(rounds)]))
+    step_rows.append({'batch_size': batch_size, 'seconds_per_step': seconds,
+                      'rays_per_second': batch_size / seconds})
+  return {'render': render_rows, 'step': step_rows}
+
+
+LABELS = {'lens_not_enabled': 'lens code present, not enabled (dof.gin, Model.filters = ())',
+          'lens': 'lens model at A = 0 (every training ray sharp)',
+          'motion': 'motion model at zero twist (every training ray sharp)',
+          'lens_and_motion': 'lens + motion model at identity',
+          'filtered_mle': 'filtered MLE loss instead of L2 (plain model)'}
+
+
+def write_table(path: str, summary: dict) -> None:
+  results, scale = summary['features'], summary['scaling']
+  plain = results['plain']
+  pct = lambda x: 'n/a' if x is None else f'{100 * x:+.1f}%'
+  lines = [f'# Cost of features a scene does not use ({summary["machine"]})', '',
+           f'Plain model: {plain["render_seconds"]:.3f} s per {summary["image_size"]} image, '
+           f'{1000 * plain["step_seconds"]:.1f} ms per step (batch {summary["batch_size"]}). '
+           f'Overheads are medians of per-round ratios to the plain model over '
+           f'{summary["rounds"]} interleaved rounds.', '',
+           '| variant | render overhead | step overhead | render FLOPs | step FLOPs |',
+           '|---|---:|---:|---:|---:|']
+  for name, label in LABELS.items():
+    r = results[name]
+    lines.append(f'| {label} | {pct(r["render_overhead"])} | {pct(r["step_overhead"])} | '
+                 f'{pct(r.get("render_flops_overhead"))} | {pct(r.get("step_flops_overhead"))} |')
+  lines += ['', f'Within 2% (render and step) for every filter at its identity: '
+                f'**{summary["all_within_2_percent"]}**.', '',
+            '| image size | seconds / image | rays / s |', '|---:|---:|---:|']
+  lines += [f'| {r["image_size"]} | {r["seconds_per_image"]:.3f} | {r["rays_per_second"]:.0f} |'
+            for r in scale['render']]
+  lines += ['', '| batch size | ms / step | rays / s |', '|---:|---:|---:|']
+  lines += [f'| {r["batch_size"]} | {1000 * r["seconds_per_step"]:.1f} | '
+            f'{r["rays_per_second"]:.0f} |' for r in scale['step']]
+  with open(path, 'w') as f:
+    f.write('\n'.join(lines) + '\n')
+  print('\n'.join(lines))
+
+
+def write_plot(path: str, summary: dict) -> None:
+  names = list(LABELS)
+  results = summary['features']
+  fig, ax = plt.subplots(figsize=(7, 3.6), dpi=120)
+  x = np.arange(len(names))
+  ax.bar(x - 0.2, [100 * results[n]['render_overhead'] for n in names], 0.4, label='render')
+  ax.bar(x + 0.2, [100 * results[n]['step_overhead'] for n in names], 0.4, label='train step')
+  ax.axhline(2, color='k', lw=0.6, ls='--')
+  ax.axhline(-2, color='k', lw=0.6, ls='--')
+  ax.set_xticks(x, [n.replace('_', '\n') for n in names], fontsize=7)
+  ax.set_ylabel('time overhead vs plain model (%)')
+  ax.set_title(f'cost of unused features ({summary["machine"]})', fontsize=8)
+  ax.legend(fontsize=7)
+  ax.grid(alpha=0.3, axis='y')
+  fig.tight_layout()
+  fig.savefig(path)
+
+
+def main() -> None:
+  parser = argparse.ArgumentParser(description=__doc__,
+                                   formatter_class=argparse.RawDescriptionHelpFormatter)
+  parser.add_argument('--quick', action='store_true', help='fewer rounds and sizes')
+  parser.add_argument('--rounds', type=int, default=None)
+  parser.add_argument('--steps_per_round', type=int, default=20)
+  parser.add_argument('--name', default='cost_of_features')
+  parser.add_argument('--gin_bindings', action='append', default=[],
+                      help='extra bindings for every variant (e.g. another scene)')
+  args = parser.parse_args()
+  rounds = args.rounds or (5 if args.quick else 15)
+  variants = {name: build(name, gin_configs, bindings + args.gin_bindings)
+              for name, (gin_configs, bindings) in VARIANTS.items()}
+  for _ in range(rounds):
+    for v in variants.values():
+      v.render_seconds.append(render_once(v))
+      v.step_seconds.append(step_n(v, args.steps_per_round))
+  features = overheads(variants)
+  checked = ('lens_not_enabled', 'lens', 'motion', 'lens_and_motion')
+  plain = variants['plain']
+  summary = {
+      'name': args.name, 'machine': render_command.machine_name(), 'rounds': rounds,
+      'steps_per_round': args.steps_per_round, 'batch_size': plain.config.batch_size,
+      'image_size': 'x'.join(str(n) for n in plain.view.origins.shape[:2]),
+      'features': features,
+      'all_within_2_percent': all(abs(features[n]['render_overhead']) <= 0.02
+                                  and abs(features[n]['step_overhead']) <= 0.02 for n in checked),
+      'scaling': scaling([32, 64, 128] if args.quick else [32, 64, 128, 256],
+                         [128, 256, 512, 1024] if not args.quick else [128, 256, 1024],
+                         max(3, rounds // 3)),
+  }
+  os.makedirs(RESULTS, exist_ok=True)
+  stem = os.path.join(RESULTS, args.name)
+  cli.write_text_atomic(stem + '.json', json.dumps(summary, indent=2))
+  write_table(stem + '.md', summary)
+  write_plot(stem + '.png', summary)
+
+
+if __name__ == '__main__':
+  main()

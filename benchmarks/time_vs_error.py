@@ -1,0 +1,271 @@
+"""Run time against error for depth of field and motion blur, every method in one run.
+
+  python benchmarks/time_vs_error.py --quick        # CPU, a few minutes
+  python benchmarks/time_vs_error.py                # every ground-truth setting, N up to 256
+
+Needs, per filter, a model trained with the filtered MLE loss and the same model trained with
+the L2 loss (the defaults are the README's commands):
+
+  python train.py --gin_configs=configs/dof.gin
+  python train.py --gin_configs=configs/dof.gin --gin_bindings="Config.data_loss='mse'" \
+      --gin_bindings="Config.checkpoint_dir='runs/dof_l2'"
+  (and the same with configs/motion.gin, runs/motion, runs/motion_l2)
+
+On the bundled scene's ground truth (Gaussian-aperture depth of field; camera motion), for each
+setting, renders the test views with
+  (a) ours: one evaluation per pixel of the filtered model, the filter's parameters as input;
+  (b) Monte Carlo with N = 1, 2, 4, ... kernel samples per pixel through the same model's sharp
+      mode (lens rays, or poses along the exposure), averaged in linear RGB;
+  (c) a post-process: the sharp render blurred by splatting each pixel along its rendered depth's
+      kernel (internal/depth_blur.py), timed with the sharp render it needs;
+  (d) the same filtered training with the L2 loss instead of the filtered MLE loss;
+and scores each against the ground truth (PSNR, SSIM on 8-bit sRGB), timing it (median seconds
+per image, compilation excluded). `speedup_vs_mc_at_equal_psnr` is the Monte Carlo time needed to
+reach our PSNR (interpolated linearly in PSNR against log time on its curve of means over the
+settings) over our time. Writes benchmarks/results/<name>.{json,md,png}.
+"""
+
+import argparse
+import dataclasses
+import json
+import math
+import os
+
+import matplotlib
+matplotlib.use('Agg')
+import matplotlib.pyplot as plt
+import numpy as np
+
+import blur_quality
+import render as render_command
+from internal import cli
+from internal import configs
+from internal import datasets
+from internal import depth_blur
+from internal import evaluation
+from internal import filters
+from internal import train_utils
+
+REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+RESULTS = os.path.join(REPO, 'benchmarks', 'results')
+
+# Per filter: the kernel type, the ground-truth kind, defaults, and the settings of --quick.
+FILTERS = {
+    'dof': dict(kernel=filters.LensFilter, kind='gaussian_aperture', configs='configs/dof.gin',
+                checkpoint='runs/dof', l2_checkpoint='runs/dof_l2',
+                quick_settings=('dof_gauss_s1', 'dof_gauss_s4')),
+    'motion': dict(kernel=filters.MotionFilter, kind='motion', configs='configs/motion.gin',
+                   checkpoint='runs/motion', l2_checkpoint='runs/motion_l2',
+                   quick_settings=('motion_s1', 'motion_s2')),
+}
+POSTPROCESS_SAMPLES = 256  # Lens points or exposure times splatted per pixel.
+
+
+def parse_args() -> argparse.Namespace:
+  parser = argparse.ArgumentParser(description=__doc__,
+                                   formatter_class=argparse.RawDescriptionHelpFormatter)
+  parser.add_argument('--quick', action='store_true',
+                      help='two settings per filter, 2 views, N up to 64 (CPU: a few minutes)')
+  parser.add_argument('--filters', default='dof,motion')
+  parser.add_argument('--mc', default=None, help='Monte Carlo samples per pixel, e.g. 1,2,4')
+  parser.add_argument('--views', type=int, default=None, help='test views scored (>= 2)')
+  parser.add_argument('--name', default='time_vs_error')
+  parser.add_argument('--gin_bindings', action='append', default=[],
+                      help='extra gin bindings for every model (e.g. a full-size data_dir)')
+  for name, spec in FILTERS.items():
+    parser.add_argument(f'--{name}_configs', default=spec['configs'])
+    parser.add_argument(f'--{name}_checkpoint', default=spec['checkpoint'])
+    parser.add_argument(f'--{name}_l2_checkpoint', default=spec['l2_checkpoint'])
+  args = parser.parse_args()
+  args.mc = [int(n) for n in (args.mc or ('1,2,4,8,16,32,64' if args.quick
+                                          else '1,2,4,8,16,32,64,128,256')).split(',')]
+  args.views = args.views or (2 if args.quick else 4)
+  if args.views < 2:
+    parser.error('--views: needs at least 2 (the first view\'s time includes compilation)')
+  return args
+
+
+def load(config: configs.Config, split: datasets.SceneSplit, checkpoint_dir: str):
+  """The model and parameters of the newest checkpoint in `checkpoint_dir`."""
+  model, params, step = cli.load_trained_model(
+      dataclasses.replace(config, checkpoint_dir=checkpoint_dir), split)
+  return model, params, step
+
+
+def postprocess(setting: dict, split: datasets.SceneSplit, kernel):
+  """The depth-driven blur of a sharp rendering, as a `finish` hook of time_and_score."""
+  def finish(out: dict, index: int) -> np.ndarray:
+    depth = np.asarray(out['depth'], np.float64)
+    fx, fy = split.intrinsics[index][:2]
+    if setting['kind'] == 'motion':
+      twist = np.asarray(setting['xi'], np.float64) * np.array([1, 1, 1] + [split.world_scale] * 3)
+      targets = depth_blur.motion_targets(depth, twist, split.intrinsics[index],
+                                          POSTPROCESS_SAMPLES)
+    else:
+      points = (setting['A'] * split.world_scale
+                * depth_blur.unit_lens_points(POSTPROCESS_SAMPLES, kernel.aperture_shape))
+      targets = depth_blur.lens_targets(depth, setting['F'] * split.world_scale, points, fx, fy)
+    return depth_blur.splat(np.asarray(out['rgb'], np.float64), targets)
+  return finish
+
+
+def time_to_reach(target: float, seconds: list[float], psnrs: list[float]) -> float | None:
+  """Time at which a curve (in increasing time) first reaches `target` dB, interpolating PSNR
+  linearly in log time; the first point's time if it is already there; None if never."""
+  for i, (t, p) in enumerate(zip(seconds, psnrs)):
+    if p >= target:
+      if i == 0:
+        return t
+      frac = (target - psnrs[i - 1]) / (p - psnrs[i - 1])
+      return math.exp(math.log(seconds[i - 1]) + frac * (math.log(t) - math.log(seconds[i - 1])))
+  return None
+
+
+def speedup(ours: dict, mc: dict[int, dict]) -> dict:
+  """speedup_vs_mc_at_equal_psnr (or None and a reason) of our point against an MC curve."""
+  ns = sorted(mc)
+  needed = time_to_reach(ours['psnr'], [mc[n]['seconds_per_image'] for n in ns],
+                         [mc[n]['psnr'] for n in ns])
+  if needed is None:
+    best = max(ns, key=lambda n: mc[n]['psnr'])
+    return {'speedup_vs_mc_at_equal_psnr': None,
+            'reason': f'Monte Carlo never reaches our {ours["psnr"]:.2f} dB (best: '
+                      f'{mc[best]["psnr"]:.2f} dB with N = {best}); speedup > '
+                      f'{mc[ns[-1]]["seconds_per_image"] / ours["seconds_per_image"]:.0f}x'}
+  reached_at_first = mc[ns[0]]['psnr'] >= ours['psnr']
+  return {'speedup_vs_mc_at_equal_psnr': needed / ours['seconds_per_image'],
+          'mc_seconds_at_our_psnr': needed,
+          'reason': (f'Monte Carlo with N = {ns[0]} already reaches our PSNR (the ratio is an '
+                     'upper bound)') if reached_at_first else None}
+
+
+def benchmark_filter(name: str, args: argparse.Namespace) -> dict:
+  spec = FILTERS[name]
+  config = configs.load_config([getattr(args, f'{name}_configs')], args.gin_bindings)
+  split = cli.load_split(config, 'test')
+  model, params, step = load(config, split, getattr(args, f'{name}_checkpoint'))
+  l2_model, l2_params, l2_step = load(config, split, getattr(args, f'{name}_l2_checkpoint'))
+  kernel = next(f for f in model.filters if isinstance(f, spec['kernel']))
+  settings = [s for s in datasets.ground_truth_settings(config.data_dir)
+              if s['kind'] == spec['kind'] and (not args.quick or s['name'] in spec['quick_settings'])]
+  if not settings:
+    raise SystemExit(f'{config.data_dir}: no ground truth of kind {spec["kind"]!r}')
+  chunk = config.render_chunk_size
+  sharp_views = [split.rays(i) for i in range(args.views)]
+  ours_fn = train_utils.make_render_fn(model, params)
+  l2_fn = train_utils.make_render_fn(l2_model, l2_params)
+
+  per_setting = []
+  for setting in settings:
+    gt = datasets.load_ground_truth(config.data_dir, setting, args.views, config.background)
+    views = [blur_quality.with_setting(v, setting, split) for v in sharp_views]
+    entry = {'setting': setting['name'], 'parameters': blur_quality.parameters(setting),
+             'ours': evaluation.time_and_score(ours_fn, views, gt, chunk),
+             'sharp_render': evaluation.time_and_score(ours_fn, sharp_views, gt, chunk),
+             'postprocess': evaluation.time_and_score(ours_fn, sharp_views, gt, chunk,
+                                                      postprocess(setting, split, kernel)),
+             'l2_loss': evaluation.time_and_score(l2_fn, views, gt, chunk),
+             'monte_carlo': {}}
+    for n in args.mc:
+      mc_fn = train_utils.make_monte_carlo_render_fn(model, params, (kernel,), n, seed=n)
+      entry['monte_carlo'][n] = evaluation.time_and_score(mc_fn, views, gt, chunk)
+    entry.update(speedup(entry['ours'], entry['monte_carlo']))
+    per_setting.append(entry)
+    print(json.dumps(entry), flush=True)
+
+  mean = lambda key: mean_over(per_setting, key)
+  means = {'ours': mean('ours'), 'sharp_render': mean('sharp_render'),
+           'postprocess': mean('postprocess'), 'l2_loss': mean('l2_loss'),
+           'monte_carlo': {n: mean_over([e['monte_carlo'] for e in per_setting], n)
+                           for n in args.mc}}
+  return {'configs': getattr(args, f'{name}_configs'), 'step': step, 'l2_step': l2_step,
+          'kernel': type(kernel).__name__, 'views': args.views,
+          'settings': per_setting, 'mean': means,
+          **speedup(means['ours'], means['monte_carlo'])}
+
+
+def mean_over(entries: list[dict], key) -> dict:
+  """Means of psnr, ssim and seconds_per_image of entries[i][key]."""
+  return {m: float(np.mean([e[key][m] for e in entries]))
+          for m in ('psnr', 'ssim', 'seconds_per_image')}
+
+
+METHOD_LABELS = {'ours': 'ours (one evaluation)', 'postprocess': 'post-process (depth splat)',
+                 'l2_loss': 'same, L2 loss', 'sharp_render': 'sharp render (no blur)'}
+
+
+def write_table(path: str, summary: dict) -> None:
+  lines = [f'# Run time against error ({summary["machine"]})', '',
+           'Mean over the settings listed, test views scored against the ground truth '
+           '(8-bit sRGB). Seconds per image: median, compilation excluded. '
+           f'{"`--quick`" if summary["quick"] else "Full run"}.', '']
+  for name, result in summary['filters'].items():
+    means = result['mean']
+    ratio = result['speedup_vs_mc_at_equal_psnr']
+    lines += [f'## {name} ({result["configs"]}, step {result["step"]}, {result["views"]} views, '
+              f'settings: {", ".join(e["setting"] for e in result["settings"])})', '',
+              '| method | seconds / image | PSNR | SSIM |', '|---|---:|---:|---:|']
+    for key, label in METHOD_LABELS.items():
+      lines.append(f'| {label} | {means[key]["seconds_per_image"]:.3f} | '
+                   f'{means[key]["psnr"]:.2f} | {means[key]["ssim"]:.4f} |')
+    for n, m in means['monte_carlo'].items():
+      lines.append(f'| Monte Carlo N = {n} | {m["seconds_per_image"]:.3f} | {m["psnr"]:.2f} | '
+                   f'{m["ssim"]:.4f} |')
+    lines += ['', f'**speedup_vs_mc_at_equal_psnr: '
+                  f'{"null" if ratio is None else f"{ratio:.1f}x"}**'
+                  + (f' ({result["reason"]})' if result.get('reason') else ''), '',
+              '| setting | ours PSNR | speedup vs MC at equal PSNR |', '|---|---:|---:|']
+    for e in result['settings']:
+      r = e['speedup_vs_mc_at_equal_psnr']
+      lines.append(f'| {e["setting"]} ({e["parameters"]}) | {e["ours"]["psnr"]:.2f} | '
+                   + (f'{r:.1f}x' if r is not None else 'null: ' + e['reason']) + ' |')
+    lines.append('')
+  with open(path, 'w') as f:
+    f.write('\n'.join(lines))
+  print('\n'.join(lines))
+
+
+def write_plot(path: str, summary: dict) -> None:
+  panels = summary['filters']
+  fig, axes = plt.subplots(1, len(panels), figsize=(5.5 * len(panels), 4.2), dpi=120,
+                           squeeze=False)
+  markers = {'ours': ('*', 'C3', 15), 'postprocess': ('s', 'C2', 8), 'l2_loss': ('^', 'C1', 8),
+             'sharp_render': ('x', 'k', 8)}
+  for ax, (name, result) in zip(axes[0], panels.items()):
+    means = result['mean']
+    mc = means['monte_carlo']
+    ax.plot([m['seconds_per_image'] for m in mc.values()], [m['psnr'] for m in mc.values()],
+            'o-', color='C0', label='Monte Carlo, N = ' + ', '.join(str(n) for n in mc))
+    for key, (marker, colour, size) in markers.items():
+      ax.plot([means[key]['seconds_per_image']], [means[key]['psnr']], marker, color=colour,
+              markersize=size, label=METHOD_LABELS[key], linestyle='none')
+    ratio = result['speedup_vs_mc_at_equal_psnr']
+    if ratio is not None:
+      ax.axhline(means['ours']['psnr'], color='C3', lw=0.5, ls=':')
+      ax.annotate(f'{ratio:.0f}x faster than MC\nat equal PSNR',
+                  (means['ours']['seconds_per_image'], means['ours']['psnr']),
+                  textcoords='offset points', xytext=(10, -30), fontsize=8)
+    ax.set_xscale('log')
+    ax.set_xlabel('seconds per image (log)')
+    ax.set_ylabel('PSNR vs ground truth (dB)')
+    ax.set_title(f'{name}: mean of {len(result["settings"])} settings', fontsize=9)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7, loc='lower right')
+  fig.suptitle(summary['machine'], fontsize=7)
+  fig.tight_layout()
+  fig.savefig(path)
+
+
+def main() -> None:
+  args = parse_args()
+  summary = {'name': args.name, 'quick': args.quick, 'machine': render_command.machine_name(),
+             'filters': {name: benchmark_filter(name, args) for name in args.filters.split(',')}}
+  os.makedirs(RESULTS, exist_ok=True)
+  stem = os.path.join(RESULTS, args.name)
+  cli.write_text_atomic(stem + '.json', json.dumps(summary, indent=2))
+  write_table(stem + '.md', summary)
+  write_plot(stem + '.png', summary)
+
+
+if __name__ == '__main__':
+  main()
