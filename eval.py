@@ -26,7 +26,7 @@ from internal import train_utils
 
 
 def main(argv: list[str]) -> None:
-  parser = argparse.ArgumentParser(description=__doc__)
+  parser = cli.ArgumentParser(description=__doc__)
   cli.add_gin_flags(parser)
   parser.add_argument('--split', default='test', help='split to score (default: test)')
   parser.add_argument('--out', default=None, help='JSON path (default: in the checkpoint dir)')

@@ -47,8 +47,8 @@ from internal import train_utils
 
 
 def parse_args(argv: list[str]) -> argparse.Namespace:
-  parser = argparse.ArgumentParser(description=__doc__,
-                                   formatter_class=argparse.RawDescriptionHelpFormatter)
+  parser = cli.ArgumentParser(description=__doc__,
+                              formatter_class=argparse.RawDescriptionHelpFormatter)
   cli.add_gin_flags(parser)
   source = parser.add_mutually_exclusive_group()
   source.add_argument('--split', default=None, help="render this split's views (default: test)")
@@ -77,6 +77,8 @@ def parse_args(argv: list[str]) -> argparse.Namespace:
   args = parser.parse_args(argv)
   if args.n_frames <= 0:
     raise cli.flag_error('--n_frames', f'must be positive, got {args.n_frames}')
+  if args.fps <= 0:
+    raise cli.flag_error('--fps', f'must be positive, got {args.fps}')
   if args.mc_samples < 0:
     raise cli.flag_error('--mc_samples', f'must be >= 0, got {args.mc_samples}')
   if not np.isfinite(args.aperture) or args.aperture < 0:

@@ -4,7 +4,6 @@ Resumes from the newest checkpoint in Config.checkpoint_dir. Appends one JSON li
 `print_every` steps to checkpoint_dir/metrics.jsonl (and test-set metrics every `eval_every`).
 """
 
-import argparse
 import json
 import os
 import sys
@@ -23,7 +22,7 @@ from internal import train_utils
 
 
 def main(argv: list[str]) -> None:
-  parser = argparse.ArgumentParser(description=__doc__)
+  parser = cli.ArgumentParser(description=__doc__)
   cli.add_gin_flags(parser)
   args = parser.parse_args(argv)
   config = configs.load_config(args.gin_configs, args.gin_bindings)

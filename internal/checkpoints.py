@@ -1,16 +1,31 @@
 """Checkpoints with orbax: atomic (orbax writes to a temporary folder and renames it when
-complete), the newest few kept, resumed automatically by train.py."""
+complete), the newest few kept, resumed automatically by train.py.
 
+Each step folder also gets a file list, `FILE_LIST` (every file's size and sha256), written when
+the save is complete. A restore checks it first, so a damaged checkpoint (a file deleted,
+truncated or changed since) is reported by name before orbax reads anything: orbax alone misses
+changed bytes, and when a read fails it leaves other reads running that print tracebacks to
+stderr. A step folder without the list (written before it existed, or killed between the save
+and the list) is restored by orbax alone.
+"""
+
+import hashlib
+import json
 import os
+import tempfile
 
 import jax
 import orbax.checkpoint as ocp
 
 from internal import errors
 
+FILE_LIST = 'filtered_nerf_files.json'
+
 
 def open_manager(checkpoint_dir: str, max_to_keep: int) -> ocp.CheckpointManager:
   """A synchronous manager for `checkpoint_dir/<step>/`, created if missing."""
+  if max_to_keep < 1:  # orbax would delete each checkpoint as soon as it is saved.
+    raise ValueError(f'max_to_keep must be at least 1, got {max_to_keep}')
   options = ocp.CheckpointManagerOptions(max_to_keep=max_to_keep, create=True,
                                          enable_async_checkpointing=False)
   return ocp.CheckpointManager(os.path.abspath(checkpoint_dir), options=options)
@@ -20,20 +35,94 @@ def save(manager: ocp.CheckpointManager, step: int, state) -> None:
   """Saves `state` (a pytree) as checkpoint `step`; returns when it is on disk."""
   manager.save(step, args=ocp.args.StandardSave(state), force=True)
   manager.wait_until_finished()
+  if jax.process_index() == 0:
+    _write_file_list(os.path.join(str(manager.directory), str(step)))
 
 
 def restore_latest(manager: ocp.CheckpointManager, like):
   """The newest checkpoint restored with the structure, dtypes and shardings of `like`, or None.
 
-  Raises FilteredNerfError naming the folder if the checkpoint cannot be read.
+  Raises FilteredNerfError naming the folder if the checkpoint is damaged or cannot be read.
   """
   step = manager.latest_step()
   if step is None:
     return None
-  abstract = jax.tree_util.tree_map(ocp.utils.to_shape_dtype_struct, like)
+  path = os.path.join(str(manager.directory), str(step))
+  damage = _check_file_list(path)
+  if damage is None:
+    abstract = jax.tree_util.tree_map(ocp.utils.to_shape_dtype_struct, like)
+    try:
+      return manager.restore(step, args=ocp.args.StandardRestore(abstract))
+    except Exception as e:  # orbax raises many types for unreadable files; name the folder.
+      damage = f'orbax cannot restore it: {_telling_message(e, path)}'
+  raise errors.FilteredNerfError(f'{path}: checkpoint is damaged or incomplete ({damage}); '
+                                 'delete that folder to use the one before it')
+
+
+def _sha256(path: str) -> str:
+  digest = hashlib.sha256()
+  with open(path, 'rb') as f:
+    for block in iter(lambda: f.read(1 << 20), b''):
+      digest.update(block)
+  return digest.hexdigest()
+
+
+def _files(folder: str) -> list[str]:
+  """The files under `folder`, relative to it, except the file list."""
+  paths = [os.path.relpath(os.path.join(root, name), folder)
+           for root, _, names in os.walk(folder) for name in names]
+  return sorted(p for p in paths if p != FILE_LIST)
+
+
+def _write_file_list(folder: str) -> None:
+  """Writes FILE_LIST into a finished step folder, atomically."""
+  files = {p: [os.path.getsize(os.path.join(folder, p)), _sha256(os.path.join(folder, p))]
+           for p in _files(folder)}
+  fd, tmp = tempfile.mkstemp(dir=folder, prefix='.' + FILE_LIST + '.')
   try:
-    return manager.restore(step, args=ocp.args.StandardRestore(abstract))
-  except Exception as e:  # orbax raises many types for unreadable files; name the folder.
-    path = os.path.join(str(manager.directory), str(step))
-    message = ' '.join(str(e).split())[:300]
-    raise errors.FilteredNerfError(f'{path}: checkpoint cannot be restored ({message})') from e
+    with os.fdopen(fd, 'w') as f:
+      json.dump({'sha256': files}, f, indent=0)
+      f.flush()
+      os.fsync(f.fileno())
+    os.replace(tmp, os.path.join(folder, FILE_LIST))
+  except BaseException:
+    os.unlink(tmp)
+    raise
+
+
+def _check_file_list(folder: str) -> str | None:
+  """What is wrong with the step folder's files against its FILE_LIST, or None (also when it has
+  no list)."""
+  list_path = os.path.join(folder, FILE_LIST)
+  if not os.path.exists(list_path):
+    return None
+  try:
+    with open(list_path) as f:
+      files = json.load(f)['sha256']
+  except (OSError, ValueError, KeyError, TypeError) as e:
+    return f'its file list {FILE_LIST} cannot be read: {e}'
+  for name, (size, digest) in sorted(files.items()):
+    path = os.path.join(folder, name)
+    if not os.path.isfile(path):
+      return f'{name} is missing'
+    if os.path.getsize(path) != size:
+      return f'{name} has {os.path.getsize(path)} bytes, {size} when it was saved'
+    if _sha256(path) != digest:
+      return f'{name} has changed since it was saved (sha256)'
+  return None
+
+
+def _telling_message(error: BaseException, folder: str) -> str:
+  """One line from an orbax error chain: the innermost message that names a file of `folder`
+  (tensorstore's, e.g. 'NOT_FOUND: ... local file ".../d/5e4a..."'), else the outermost one;
+  its first line, without tensorstore's JSON specs."""
+  chain = []
+  while error is not None and len(chain) < 20:
+    chain.append(error)
+    error = error.__cause__ or error.__context__
+  naming = [e for e in chain if folder in str(e)]
+  message = str(naming[-1] if naming else chain[0]).strip()
+  message = message.splitlines()[0] if message else type(chain[0]).__name__
+  for noise in (' [tensorstore_spec', ' See full TensorStore details'):
+    message = message.split(noise)[0]
+  return message[:300]

@@ -5,7 +5,7 @@ import argparse
 import os
 import sys
 import tempfile
-from typing import Callable
+from typing import Callable, NoReturn
 
 from internal import checkpoints
 from internal import configs
@@ -13,6 +13,14 @@ from internal import datasets
 from internal import errors
 from internal import models
 from internal import train_utils
+
+
+class ArgumentParser(argparse.ArgumentParser):
+  """argparse whose usage errors (an unknown flag, a bad value, a missing required flag) are
+  FilteredNerfErrors, so `run` reports them in one line like any other bad input."""
+
+  def error(self, message: str) -> NoReturn:
+    raise errors.FilteredNerfError(message)
 
 
 def add_gin_flags(parser: argparse.ArgumentParser) -> None:
@@ -39,7 +47,8 @@ def load_trained_model(config: configs.Config, split: datasets.SceneSplit
   """The model (filters bound to the split's scene), its parameters and step, from the newest
   checkpoint in config.checkpoint_dir."""
   if config.checkpoint_dir is None or not os.path.isdir(config.checkpoint_dir):
-    raise flag_error('Config.checkpoint_dir', f'{config.checkpoint_dir!r} is not a folder')
+    raise flag_error('Config.checkpoint_dir', f'{config.checkpoint_dir!r} is not a folder '
+                     '(train first)')
   mesh = train_utils.make_mesh()
   model = train_utils.construct_model(config, split)
   template = train_utils.create_train_state(model, config, mesh)

@@ -36,6 +36,8 @@ class Config:
       linear warm-up from 0.
     adam_beta1, adam_beta2, adam_eps: Adam's constants.
     grad_max_norm: clip the global gradient norm to this (0 disables).
+    grid_lr_multiplier: grid tables (MLPs with `encoding = 'grid'`) learn at this times the
+      schedule; the other weights at the schedule itself.
     data_loss: 'mse' (plain L2) or 'filtered_mle' (the filtered maximum-likelihood loss of
       DESIGN.md section 2, in linear RGB: what filtered models train with).
     data_loss_space: 'srgb' or 'linear': where the 'mse' loss is taken.
@@ -64,6 +66,7 @@ class Config:
   adam_beta2: float = 0.999
   adam_eps: float = 1e-6
   grad_max_norm: float = 0.001
+  grid_lr_multiplier: float = 1.0
   data_loss: str = 'mse'
   data_loss_space: str = 'srgb'
   interlevel_loss_mult: float = 1.0
@@ -112,11 +115,13 @@ def _validate(config: Config) -> None:
   if config.dataset_format not in ('blender', 'colmap'):
     fail('dataset_format', f'{config.dataset_format!r} is not "blender" or "colmap"')
   for field in ('batch_size', 'max_steps', 'print_every', 'checkpoint_every', 'factor',
-                'render_chunk_size'):
+                'render_chunk_size', 'max_checkpoints_to_keep'):
     if getattr(config, field) <= 0:
       fail(field, f'must be positive, got {getattr(config, field)}')
   if not (config.lr_init > 0 and config.lr_final > 0):
     fail('lr_init', 'learning rates must be positive')
+  if not config.grid_lr_multiplier > 0:
+    fail('grid_lr_multiplier', f'must be positive, got {config.grid_lr_multiplier}')
   if config.data_loss not in ('mse', 'filtered_mle'):
     fail('data_loss', f'{config.data_loss!r} is not "mse" or "filtered_mle"')
   if config.data_loss_space not in ('srgb', 'linear'):

@@ -459,9 +459,11 @@ GROUND_TRUTH_FILE = os.path.join('gt', 'settings.json')
 def ground_truth_settings(data_dir: str) -> list[dict]:
   """The filtered ground-truth settings of a synthetic scene (gt/settings.json), in file order.
 
-  Each is a dict with at least 'name', 'kind' ('thinlens_disk', 'gaussian_aperture' or 'motion'),
-  'image_dir' and the kind's parameters ('F', 'A' in dataset units; 'xi' for motion), as
-  scripts/make_synthetic_scene.py writes them.
+  Each is a dict with at least 'name', 'kind' ('thinlens_disk', 'gaussian_aperture', 'motion' or
+  'gaussian_aperture_motion', depth of field in the moving camera), 'image_dir' and the kind's
+  parameters ('F', 'A' in dataset units for the lens kinds; 'xi' for the motion kinds), as
+  scripts/make_synthetic_scene.py writes them. Any kind is returned (and `load_ground_truth`
+  reads any), so callers choose the kinds they can score.
   """
   path = os.path.join(data_dir, GROUND_TRUTH_FILE)
   meta = _read_json(path)

@@ -57,10 +57,13 @@ def invert_cdf(u: jax.Array, t: jax.Array, w_logits: jax.Array) -> jax.Array:
   Returns:
     [..., M] samples, linear within each interval.
   """
-  w = jax.nn.softmax(w_logits, axis=-1)
-  # A row whose logits are all -inf (an empty proposal) is sampled uniformly over its range.
+  # A row whose logits are all -inf (an empty proposal) is sampled uniformly over its range. Its
+  # softmax would be NaN, and so would its gradient even where the `where` below discards it:
+  # give the softmax zeros there instead.
+  empty = jnp.all(w_logits == -jnp.inf, axis=-1, keepdims=True)
+  w = jax.nn.softmax(jnp.where(empty, 0.0, w_logits), axis=-1)
   uniform = (t[..., 1:] - t[..., :-1]) / jnp.maximum(_EPS, t[..., -1:] - t[..., :1])
-  w = jnp.where(jnp.all(jnp.isfinite(w), axis=-1, keepdims=True), w, uniform)
+  w = jnp.where(jnp.all(jnp.isfinite(w), axis=-1, keepdims=True) & ~empty, w, uniform)
   return _interp_rows(u, integrate_weights(w), t)
 
 

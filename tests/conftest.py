@@ -34,6 +34,45 @@ def write_png(path: str, rgb_or_rgba: np.ndarray) -> None:
   assert cv2.imwrite(path, rgb_or_rgba[..., order])
 
 
+# Edits of a scene folder, shared by the loader's and the command-line entry points' bad-input
+# tables: each returns a function of the scene's root folder.
+
+
+def read_json(path):
+  with open(path) as f:
+    return json.load(f)
+
+
+def write_json(path, value):
+  with open(path, 'w') as f:
+    json.dump(value, f)
+
+
+def edit_json(split, edit):
+  """Applies `edit` to the parsed transforms_{split}.json and writes it back."""
+  def apply(root):
+    path = os.path.join(root, f'transforms_{split}.json')
+    meta = read_json(path)
+    edit(meta)
+    write_json(path, meta)
+  return apply
+
+
+def write_text(relative, text):
+  """Overwrites a file of the scene with `text`."""
+  def apply(root):
+    with open(os.path.join(root, relative), 'w') as f:
+      f.write(text)
+  return apply
+
+
+def resize_image(relative):
+  """Replaces an image by one two pixels wider than the others."""
+  def apply(root):
+    write_png(os.path.join(root, relative), np.zeros((HEIGHT, WIDTH + 2, 4), np.uint8))
+  return apply
+
+
 @pytest.fixture
 def make_blender_scene(tmp_path):
   """Factory: a Blender scene with random RGBA images and poses; returns its directory.

@@ -1,6 +1,5 @@
 """Tests for internal/datasets.py and scripts/blender_to_colmap.py on tiny synthetic scenes."""
 
-import json
 import os
 import shutil
 
@@ -10,22 +9,13 @@ import numpy as np
 import pycolmap
 import pytest
 
-from conftest import CAMERA_ANGLE_X, HEIGHT, SCENE_FAR, SCENE_NEAR, SPLIT_SIZES, WIDTH, write_png
+from conftest import CAMERA_ANGLE_X, HEIGHT, SCENE_FAR, SCENE_NEAR, SPLIT_SIZES, WIDTH
+from conftest import edit_json, read_json, resize_image, write_json, write_png, write_text
 from internal import camera_utils
 from internal import datasets
 from internal import image
 from internal.errors import FilteredNerfError
 from scripts.blender_to_colmap import blender_to_colmap
-
-
-def read_json(path):
-  with open(path) as f:
-    return json.load(f)
-
-
-def write_json(path, value):
-  with open(path, 'w') as f:
-    json.dump(value, f)
 
 
 def test_blender_split_has_documented_shapes_poses_and_intrinsics(blender_scene):
@@ -203,22 +193,6 @@ def test_blender_normalize_poses_uses_train_cameras_for_every_split(blender_scen
 # error message must contain.
 
 
-def _edit_json(split, edit):
-  def apply(root):
-    path = os.path.join(root, f'transforms_{split}.json')
-    meta = read_json(path)
-    edit(meta)
-    write_json(path, meta)
-  return apply
-
-
-def _write_text(relative, text):
-  def apply(root):
-    with open(os.path.join(root, relative), 'w') as f:
-      f.write(text)
-  return apply
-
-
 def _set_camera_model(model, params):
   def apply(root):
     sparse_dir = os.path.join(root, 'sparse', '0')
@@ -230,12 +204,6 @@ def _set_camera_model(model, params):
   return apply
 
 
-def _resize_image(relative):
-  def apply(root):
-    write_png(os.path.join(root, relative), np.zeros((HEIGHT, WIDTH + 2, 4), np.uint8))
-  return apply
-
-
 VALIDATION_CASES = {
     'missing data dir': (
         lambda root: shutil.rmtree(root), {}, ['{root}', 'does not exist']),
@@ -244,43 +212,43 @@ VALIDATION_CASES = {
         lambda root: os.remove(os.path.join(root, 'transforms_test.json')), {'split': 'test'},
         ['{root}/transforms_test.json', 'does not exist']),
     'malformed json': (
-        _write_text('transforms_train.json', '{"frames": [\n  {"file_path": }]}'), {},
+        write_text('transforms_train.json', '{"frames": [\n  {"file_path": }]}'), {},
         ['{root}/transforms_train.json', 'line 2 column']),
     'missing camera_angle_x': (
-        _edit_json('train', lambda m: m.pop('camera_angle_x')), {},
+        edit_json('train', lambda m: m.pop('camera_angle_x')), {},
         ['transforms_train.json', 'camera_angle_x']),
     'missing frames': (
-        _edit_json('train', lambda m: m.pop('frames')), {}, ['transforms_train.json', 'frames']),
+        edit_json('train', lambda m: m.pop('frames')), {}, ['transforms_train.json', 'frames']),
     'zero frames': (
-        _edit_json('val', lambda m: m.update(frames=[])), {'split': 'val'},
+        edit_json('val', lambda m: m.update(frames=[])), {'split': 'val'},
         ['transforms_val.json', 'zero frames']),
     'missing file_path': (
-        _edit_json('train', lambda m: m['frames'][0].pop('file_path')), {},
+        edit_json('train', lambda m: m['frames'][0].pop('file_path')), {},
         ['transforms_train.json', 'frames[0].file_path']),
     'missing transform_matrix': (
-        _edit_json('train', lambda m: m['frames'][1].pop('transform_matrix')), {},
+        edit_json('train', lambda m: m['frames'][1].pop('transform_matrix')), {},
         ['transforms_train.json', 'frames[1].transform_matrix', 'missing']),
     'transform_matrix not 4x4': (
-        _edit_json('train', lambda m: m['frames'][2].update(
+        edit_json('train', lambda m: m['frames'][2].update(
             transform_matrix=m['frames'][2]['transform_matrix'][:3])), {},
         ['transforms_train.json', 'frames[2].transform_matrix', '4x4']),
     'transform_matrix non-finite': (
-        _edit_json('train', lambda m: m['frames'][2]['transform_matrix'][0].__setitem__(
+        edit_json('train', lambda m: m['frames'][2]['transform_matrix'][0].__setitem__(
             3, float('nan'))), {},
         ['transforms_train.json', 'frames[2].transform_matrix', 'non-finite']),
     'missing image file': (
         lambda root: os.remove(os.path.join(root, 'train', 'r_3.png')), {},
         ['{root}/train/r_3.png', 'does not exist']),
     'unreadable image file': (
-        _write_text('train/r_1.png', 'not a png'), {}, ['{root}/train/r_1.png', 'cannot be read']),
+        write_text('train/r_1.png', 'not a png'), {}, ['{root}/train/r_1.png', 'cannot be read']),
     'mixed image sizes': (
-        _resize_image('train/r_2.png'), {},
+        resize_image('train/r_2.png'), {},
         ['{root}/train/r_2.png', '10x6', '{root}/train/r_0.png', '8x6']),
     'missing near/far': (
         lambda root: os.remove(os.path.join(root, 'scene.json')), {},
         ['{root}/scene.json', 'near']),
     'malformed scene.json': (
-        _write_text('scene.json', '{"near": 2,'), {}, ['{root}/scene.json', 'malformed JSON']),
+        write_text('scene.json', '{"near": 2,'), {}, ['{root}/scene.json', 'malformed JSON']),
     'COLMAP without sparse/0': (
         lambda root: shutil.rmtree(os.path.join(root, 'sparse')), {'dataset_format': 'colmap'},
         ['{root}/sparse/0', 'does not exist']),
@@ -293,7 +261,7 @@ VALIDATION_CASES = {
     'COLMAP split with zero frames': (
         None, {'dataset_format': 'colmap', 'llff_hold': 1}, ['{root}', 'zero frames']),
     'COLMAP split list names an unknown image': (
-        _write_text('split_train.txt', 'img_000.png\nnope.png\n'), {'dataset_format': 'colmap'},
+        write_text('split_train.txt', 'img_000.png\nnope.png\n'), {'dataset_format': 'colmap'},
         ['{root}/split_train.txt', 'nope.png']),
 }
 

@@ -38,7 +38,7 @@ def test_lens_blur_of_a_point_has_the_thin_lens_spread(shape, second_moment):
   targets = depth_blur.lens_targets(np.full((SIZE, SIZE), depth), focus, points, FOCAL, FOCAL)
   total, centroid, variance = spread(impulse_response(targets))
   np.testing.assert_allclose(total, 1.0, atol=1e-6)
-  np.testing.assert_allclose(centroid, [SIZE / 2, SIZE / 2], atol=1e-3)
+  np.testing.assert_allclose(centroid, [SIZE / 2, SIZE / 2], atol=0.01)  # A finite point set.
   np.testing.assert_allclose(variance, second_moment * sigma_px**2 + SPLAT_VARIANCE, rtol=0.02)
 
 

@@ -36,6 +36,17 @@ def test_an_empty_histogram_is_sampled_uniformly_not_as_nan():
   np.testing.assert_allclose(samples, [0.125, 0.375, 0.625, 0.875], rtol=1e-6)
 
 
+def test_an_empty_histogram_has_finite_gradients():
+  # Regression (found by tests/test_stress.py): the discarded softmax of an all -inf row used to
+  # make the gradient w.r.t. the logits NaN.
+  t = np.array([0.0, 0.5, 1.0], np.float32)
+  logits = np.full(2, -np.inf, np.float32)
+  grad_t, grad_logits = jax.grad(lambda t, l: jnp.sum(stepfun.sample(None, t, l, 4)),
+                                 argnums=(0, 1))(t, logits)
+  assert np.all(np.isfinite(grad_t)) and np.all(np.isfinite(grad_logits)), (grad_t, grad_logits)
+  np.testing.assert_array_equal(grad_logits, 0.0)  # Uniform sampling ignores the logits.
+
+
 def test_sample_intervals_are_sorted_and_inside_the_domain():
   rng = np.random.default_rng(1)
   t, w = _random_step(rng, 10)

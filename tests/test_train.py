@@ -1,10 +1,16 @@
 """Training end to end on tiny scenes: the loss falls, checkpoints round-trip, resuming after an
-interruption continues the same run, and data parallelism matches one device."""
+interruption (an exception or SIGKILL at random points) continues the same run, a damaged
+checkpoint is reported in one line, the same seed repeats a run exactly, and data parallelism
+matches one device."""
 
 import json
 import os
+import random
+import shutil
+import signal
 import subprocess
 import sys
+import time
 
 import jax
 import numpy as np
@@ -15,6 +21,7 @@ from internal import checkpoints
 from internal import configs
 from internal import datasets
 from internal import train_utils
+from internal.errors import FilteredNerfError
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
@@ -94,6 +101,25 @@ def test_resuming_after_an_interruption_continues_the_same_run(blender_scene, tm
   assert losses_a == losses_b
 
 
+_TIMING_FIELDS = ('steps_per_second', 'rays_per_second', 'train_seconds', 'time')
+
+
+def test_the_same_seed_repeats_the_loss_curve_exactly(blender_scene, tmp_path):
+  runs = []
+  for name in ('first', 'second'):
+    run_dir = str(tmp_path / name)
+    train.main(_args(blender_scene, run_dir, 'Config.max_steps = 30', 'Config.print_every = 1',
+                     'Config.seed = 3'))
+    runs.append(([{k: v for k, v in r.items() if k not in _TIMING_FIELDS}
+                  for r in _metrics(run_dir)], _final_params(blender_scene, run_dir)))
+  (curve_a, state_a), (curve_b, state_b) = runs
+  assert [r['step'] for r in curve_a] == list(range(1, 31))
+  assert len({r['loss'] for r in curve_a}) > 1  # A curve, not a constant.
+  assert curve_a == curve_b  # Every step's loss, PSNR and loss terms, bit for bit.
+  for x, y in zip(jax.tree_util.tree_leaves(state_a), jax.tree_util.tree_leaves(state_b)):
+    np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+
+
 _DATA_PARALLEL_SCRIPT = r'''
 import sys, jax, numpy as np
 from jax.sharding import PartitionSpec
@@ -165,3 +191,174 @@ def test_eval_and_render_commands_write_their_outputs(blender_scene, tmp_path):
   assert files == ['000.png', '001.png', '002.png', '003.png', 'timing.json', 'video.mp4']
   timing = json.loads((tmp_path / 'orbit' / 'timing.json').read_text())
   assert timing['seconds_per_image'] > 0 and timing['rays_per_second'] > 0
+
+
+def _complete_steps(run_dir) -> list[int]:
+  """The finished checkpoints' steps (orbax renames a step's temporary folder when it is done)."""
+  if not os.path.isdir(run_dir):
+    return []
+  return sorted(int(n) for n in os.listdir(run_dir)
+                if n.isdigit() and os.path.isdir(os.path.join(run_dir, n)))
+
+
+def _train_env(cache_dir) -> dict:
+  """train.py's environment with a persistent compilation cache, so that relaunches skip the
+  compilation (about 8 of a launch's 14 s here); it does not change what runs."""
+  return dict(os.environ, JAX_COMPILATION_CACHE_DIR=str(cache_dir),
+              JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS='0',
+              JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES='0')
+
+
+_FAULT_BINDINGS = ('Config.max_steps = 200', 'Config.checkpoint_every = 10')
+
+
+def test_training_killed_at_random_points_resumes_to_the_same_run(blender_scene, tmp_path):
+  """SIGKILL train.py three times, each at a random moment after a new checkpoint appears (mid
+  step, mid metrics line or mid save: saving takes most of the time here), resume each time."""
+  run_dir = str(tmp_path / 'run')
+  args = _args(blender_scene, run_dir, *_FAULT_BINDINGS)
+  command = [sys.executable, os.path.join(REPO, 'train.py'), *args]
+  env = _train_env(tmp_path / 'jax_cache')
+  rng = random.Random(6)
+  kills = []
+  for _ in range(3):
+    resumed_from = max(_complete_steps(run_dir), default=0)
+    with open(tmp_path / 'stderr.txt', 'w') as stderr:
+      process = subprocess.Popen(command, cwd=REPO, env=env, stdout=subprocess.DEVNULL,
+                                 stderr=stderr)
+    try:
+      deadline = time.monotonic() + 300
+      while max(_complete_steps(run_dir), default=0) <= resumed_from:
+        assert process.poll() is None, (tmp_path / 'stderr.txt').read_text()[-3000:]
+        assert time.monotonic() < deadline, 'no new checkpoint in 300 s'
+        time.sleep(0.005)
+      time.sleep(rng.uniform(0, 0.3))
+    finally:  # Also when an assertion fails: leave no train.py behind.
+      process.send_signal(signal.SIGKILL)
+    assert process.wait() == -signal.SIGKILL, 'train.py finished before it was killed'
+    kills.append({'last_checkpoint': max(_complete_steps(run_dir)),
+                  'partial': sorted(n for n in os.listdir(run_dir) if 'tmp' in n)})
+  print(f'kills: {kills}')
+  assert max(_complete_steps(run_dir)) < 200  # Work was left for the last run.
+
+  final = subprocess.run(command, cwd=REPO, env=env, capture_output=True, text=True,
+                         timeout=300)
+  assert final.returncode == 0, final.stderr[-3000:]
+  assert max(_complete_steps(run_dir)) == 200
+  leftovers = [n for n in os.listdir(run_dir) if not (n.isdigit() or n in (
+      'metrics.jsonl', 'config.gin'))]
+  assert not leftovers, f'half-written checkpoint folders left: {leftovers}'
+  killed_records = _metrics(run_dir)
+  assert [r['step'] for r in killed_records] == list(range(10, 201, 10))
+
+  # The same run as one without kills: same loss curve, same final parameters.
+  straight_dir = str(tmp_path / 'straight')
+  train.main(_args(blender_scene, straight_dir, *_FAULT_BINDINGS))
+  assert [r['loss'] for r in killed_records] == [r['loss'] for r in _metrics(straight_dir)]
+  killed, straight = _final_params(blender_scene, run_dir), _final_params(blender_scene,
+                                                                          straight_dir)
+  assert int(killed.step) == int(straight.step) == 200
+  for x, y in zip(jax.tree_util.tree_leaves(killed), jax.tree_util.tree_leaves(straight)):
+    np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+
+
+def _data_file(step_dir: str) -> str:
+  """The largest file of the arrays' data (orbax's OCDBT layout)."""
+  folder = os.path.join(step_dir, 'default', 'ocdbt.process_0', 'd')
+  return max((os.path.join(folder, name) for name in os.listdir(folder)), key=os.path.getsize)
+
+
+def _truncate_to_half(path: str) -> None:
+  os.truncate(path, os.path.getsize(path) // 2)
+
+
+def _flip_a_byte(path: str) -> None:
+  with open(path, 'r+b') as f:
+    f.seek(os.path.getsize(path) // 2)
+    byte = f.read(1)
+    f.seek(-1, os.SEEK_CUR)
+    f.write(bytes([byte[0] ^ 0xFF]))
+
+
+def _empty_folder(folder: str) -> None:
+  for name in os.listdir(folder):
+    path = os.path.join(folder, name)
+    shutil.rmtree(path) if os.path.isdir(path) else os.remove(path)
+
+
+# Ways a step folder gets damaged (a disk filling up, a copy cut short, a stray rm, bit rot),
+# applied to the newest checkpoint; file names are orbax's (OCDBT layout). An emptied folder has
+# no file list left, so it tests orbax's own error.
+CHECKPOINT_CORRUPTIONS = {
+    'truncated data file': lambda step_dir: _truncate_to_half(_data_file(step_dir)),
+    'deleted data file': lambda step_dir: os.remove(_data_file(step_dir)),
+    'changed byte in data file': lambda step_dir: _flip_a_byte(_data_file(step_dir)),
+    'deleted tree metadata': lambda step_dir: os.remove(
+        os.path.join(step_dir, 'default', '_METADATA')),
+    'deleted manifest': lambda step_dir: os.remove(
+        os.path.join(step_dir, 'default', 'manifest.ocdbt')),
+    'emptied folder': _empty_folder,
+}
+
+
+def _corrupted_copy(run_dir: str, copy_dir: str, corruption: str) -> str:
+  """A copy of the run whose newest checkpoint is damaged; returns that step's folder."""
+  shutil.copytree(run_dir, copy_dir)
+  step_dir = os.path.join(copy_dir, str(max(_complete_steps(copy_dir))))
+  CHECKPOINT_CORRUPTIONS[corruption](step_dir)
+  return step_dir
+
+
+def _snapshot(folder: str) -> dict[str, int]:
+  """Every file under `folder` with its size."""
+  return {os.path.relpath(os.path.join(root, name), folder): os.path.getsize(
+      os.path.join(root, name)) for root, _, names in os.walk(folder) for name in names}
+
+
+# orbax leaves the reads of a failed restore running, and they raise when garbage-collected.
+@pytest.mark.filterwarnings('ignore::pytest.PytestUnraisableExceptionWarning')
+def test_a_damaged_checkpoint_is_reported_in_one_line_naming_its_folder(blender_scene, tmp_path):
+  config = configs.load_config(['configs/debug.gin'], [f"Config.data_dir = '{blender_scene}'"])
+  model = train_utils.construct_model(config, datasets.load_split(blender_scene, 'train'))
+  like = train_utils.create_train_state(model, config, train_utils.make_mesh())
+  run_dir = str(tmp_path / 'run')
+  manager = checkpoints.open_manager(run_dir, 3)
+  for step in (20, 40):  # What a debug.gin run leaves.
+    checkpoints.save(manager, step, like.replace(step=like.step + step))
+  manager.close()
+  restore = lambda folder: checkpoints.restore_latest(checkpoints.open_manager(folder, 3), like)
+
+  for corruption in CHECKPOINT_CORRUPTIONS:  # Every corruption, through the restore function.
+    copy_dir = str(tmp_path / corruption.replace(' ', '_'))
+    step_dir = _corrupted_copy(run_dir, copy_dir, corruption)
+    with pytest.raises(FilteredNerfError) as info:
+      restore(copy_dir)
+    message = str(info.value)
+    assert message.startswith(f'{step_dir}: checkpoint is damaged or incomplete ('), (
+        corruption, message)
+    assert '\n' not in message and len(message) < 600, (corruption, message)
+    print(f'{corruption}: {message}')
+  shutil.rmtree(step_dir)  # As the message advises: the checkpoint before it is used.
+  assert int(restore(copy_dir).step) == 20
+
+  # train.py and render.py, end to end (in parallel): one line on stderr naming the folder, exit
+  # code 2, no traceback, nothing written.
+  commands = {'train.py': [], 'render.py': ['--out', str(tmp_path / 'renders')]}
+  launched = {}
+  for (script, flags), corruption in zip(commands.items(), CHECKPOINT_CORRUPTIONS):
+    copy_dir = str(tmp_path / f'cli_{script}')
+    step_dir = _corrupted_copy(run_dir, copy_dir, corruption)
+    command = [sys.executable, os.path.join(REPO, script), *_args(blender_scene, copy_dir),
+               *flags]
+    launched[script] = (subprocess.Popen(command, cwd=REPO, stdout=subprocess.PIPE,
+                                         stderr=subprocess.PIPE, text=True),
+                        step_dir, copy_dir, _snapshot(copy_dir))
+  for script, (process, step_dir, copy_dir, before) in launched.items():
+    stdout, stderr = process.communicate(timeout=300)
+    lines = [line for line in stderr.splitlines() if line.strip()]
+    assert process.returncode == 2, (script, stderr[-3000:])
+    assert len(lines) == 1 and lines[0].startswith(f'error: {step_dir}: checkpoint is damaged'), (
+        script, stderr[-3000:])
+    assert 'Traceback' not in stderr and not stdout, (script, stderr[-3000:])
+    assert _snapshot(copy_dir) == before, script
+  assert not (tmp_path / 'renders').exists()
