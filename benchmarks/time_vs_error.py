@@ -75,7 +75,8 @@ def parse_args() -> argparse.Namespace:
   for name, spec in FILTERS.items():
     parser.add_argument(f'--{name}_configs', default=spec['configs'])
     parser.add_argument(f'--{name}_checkpoint', default=spec['checkpoint'])
-    parser.add_argument(f'--{name}_l2_checkpoint', default=spec['l2_checkpoint'])
+    parser.add_argument(f'--{name}_l2_checkpoint', default=spec['l2_checkpoint'],
+                        help='"none": leave the L2-loss model out')
   args = parser.parse_args()
   args.mc = [int(n) for n in (args.mc or ('1,2,4,8,16,32,64' if args.quick
                                           else '1,2,4,8,16,32,64,128,256')).split(',')]
@@ -144,7 +145,11 @@ def benchmark_filter(name: str, args: argparse.Namespace) -> dict:
   config = configs.load_config([getattr(args, f'{name}_configs')], args.gin_bindings)
   split = cli.load_split(config, 'test')
   model, params, step = load(config, split, getattr(args, f'{name}_checkpoint'))
-  l2_model, l2_params, l2_step = load(config, split, getattr(args, f'{name}_l2_checkpoint'))
+  l2_checkpoint = getattr(args, f'{name}_l2_checkpoint')
+  l2_fn, l2_step = None, None
+  if l2_checkpoint != 'none':
+    l2_model, l2_params, l2_step = load(config, split, l2_checkpoint)
+    l2_fn = train_utils.make_render_fn(l2_model, l2_params)
   kernel = next(f for f in model.filters if isinstance(f, spec['kernel']))
   settings = [s for s in datasets.ground_truth_settings(config.data_dir)
               if s['kind'] == spec['kind'] and (not args.quick or s['name'] in spec['quick_settings'])]
@@ -153,7 +158,6 @@ def benchmark_filter(name: str, args: argparse.Namespace) -> dict:
   chunk = config.render_chunk_size
   sharp_views = [split.rays(i) for i in range(args.views)]
   ours_fn = train_utils.make_render_fn(model, params)
-  l2_fn = train_utils.make_render_fn(l2_model, l2_params)
 
   per_setting = []
   for setting in settings:
@@ -164,8 +168,9 @@ def benchmark_filter(name: str, args: argparse.Namespace) -> dict:
              'sharp_render': evaluation.time_and_score(ours_fn, sharp_views, gt, chunk),
              'postprocess': evaluation.time_and_score(ours_fn, sharp_views, gt, chunk,
                                                       postprocess(setting, split, kernel)),
-             'l2_loss': evaluation.time_and_score(l2_fn, views, gt, chunk),
              'monte_carlo': {}}
+    if l2_fn is not None:
+      entry['l2_loss'] = evaluation.time_and_score(l2_fn, views, gt, chunk)
     for n in args.mc:
       mc_fn = train_utils.make_monte_carlo_render_fn(model, params, (kernel,), n, seed=n)
       entry['monte_carlo'][n] = evaluation.time_and_score(mc_fn, views, gt, chunk)
@@ -173,11 +178,9 @@ def benchmark_filter(name: str, args: argparse.Namespace) -> dict:
     per_setting.append(entry)
     print(json.dumps(entry), flush=True)
 
-  mean = lambda key: mean_over(per_setting, key)
-  means = {'ours': mean('ours'), 'sharp_render': mean('sharp_render'),
-           'postprocess': mean('postprocess'), 'l2_loss': mean('l2_loss'),
-           'monte_carlo': {n: mean_over([e['monte_carlo'] for e in per_setting], n)
-                           for n in args.mc}}
+  means = {key: mean_over(per_setting, key) for key in METHOD_LABELS if key in per_setting[0]}
+  means['monte_carlo'] = {n: mean_over([e['monte_carlo'] for e in per_setting], n)
+                          for n in args.mc}
   return {'configs': getattr(args, f'{name}_configs'), 'step': step, 'l2_step': l2_step,
           'kernel': type(kernel).__name__, 'views': args.views,
           'settings': per_setting, 'mean': means,
@@ -206,6 +209,9 @@ def write_table(path: str, summary: dict) -> None:
               f'settings: {", ".join(e["setting"] for e in result["settings"])})', '',
               '| method | seconds / image | PSNR | SSIM |', '|---|---:|---:|---:|']
     for key, label in METHOD_LABELS.items():
+      if key not in means:
+        lines.append(f'| {label} | not run | | |')
+        continue
       lines.append(f'| {label} | {means[key]["seconds_per_image"]:.3f} | '
                    f'{means[key]["psnr"]:.2f} | {means[key]["ssim"]:.4f} |')
     for n, m in means['monte_carlo'].items():
@@ -237,6 +243,8 @@ def write_plot(path: str, summary: dict) -> None:
     ax.plot([m['seconds_per_image'] for m in mc.values()], [m['psnr'] for m in mc.values()],
             'o-', color='C0', label='Monte Carlo, N = ' + ', '.join(str(n) for n in mc))
     for key, (marker, colour, size) in markers.items():
+      if key not in means:
+        continue
       ax.plot([means[key]['seconds_per_image']], [means[key]['psnr']], marker, color=colour,
               markersize=size, label=METHOD_LABELS[key], linestyle='none')
     ratio = result['speedup_vs_mc_at_equal_psnr']

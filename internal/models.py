@@ -6,6 +6,11 @@ along the rays from the previous level's weights (histogram resampling in normal
 (3) evaluates an MLP on their integrated positional encoding, and (4) composites. Proposal levels
 only predict density; the last level (the NeRF) also predicts colour.
 
+Each MLP encodes the Gaussians either with the IPE (`encoding = 'ipe'`, Mip-NeRF) or with a
+multi-resolution grid pre-filtered by the same Gaussians (`'grid'`, internal/grid_encoding.py):
+several times faster to train on a CPU; both see the same covariances, so every filter works with
+either.
+
 Shapes: R rays, S samples per ray. MLPs see flat [R*S, features] arrays: dense layers on 3-D
 inputs had a 2-5x slower backward pass on CPU (DESIGN.md section 8).
 """
@@ -20,17 +25,62 @@ import numpy as np
 
 from internal import camera_utils
 from internal import coord
+from internal import errors
+from internal import grid_encoding
 from internal import image
 from internal import render
 from internal import stepfun
 
 
+# The box the grid spans when the scene is contracted: the contraction's image, radius 2.
+CONTRACTED_BOX = ((-2.0, -2.0, -2.0), (2.0, 2.0, 2.0))
+
+
+class GridEncoding(nn.Module):
+  """The multi-resolution grid of `grid_encoding.encode` and the box it spans.
+
+  Parameters: 'level_<l>' [T_l, F], one table per level (initialised uniform in +-init_scale,
+  instant-NGP's), and
+  'box' [2, 3], the world (or contracted) box [lo, hi] mapped onto the unit cube. The box is
+  initialised from `box` and never trained (the optimiser freezes it; gradients are stopped): it
+  is saved with the model, so a trained model keeps the box it was trained in.
+  """
+  box: tuple
+  num_levels: int = 8
+  min_resolution: int = 16
+  max_resolution: int = 128
+  log2_table_size: int = 17
+  features_per_level: int = 2
+  num_multisamples: int = 6
+  init_scale: float = 1e-4
+
+  @nn.compact
+  def __call__(self, means: jax.Array, covs: jax.Array) -> jax.Array:
+    """[N, L * F] features of the Gaussians ([N, 3], [N, 3, 3], world or contracted)."""
+    resolutions = grid_encoding.level_resolutions(
+        self.num_levels, self.min_resolution, self.max_resolution)
+    sizes = grid_encoding.level_table_sizes(resolutions, 2**self.log2_table_size)
+    init = lambda key, shape: jax.random.uniform(key, shape, minval=-self.init_scale,
+                                                 maxval=self.init_scale)
+    tables = [self.param(f'level_{l}', init, (size, self.features_per_level))
+              for l, size in enumerate(sizes)]
+    box = jax.lax.stop_gradient(
+        self.param('box', lambda _: jnp.asarray(self.box, jnp.float32).reshape(2, 3)))
+    unit_means, unit_covs = grid_encoding.normalize_to_box(means, covs, box)
+    return grid_encoding.encode(tables, unit_means, unit_covs, resolutions,
+                                self.num_multisamples)
+
+
 class MLP(nn.Module):
   """Density (and colour) of sample Gaussians.
 
-  Attributes mirror MultiNeRF's: an IPE of the Gaussian feeds `net_depth` dense layers of
+  Attributes mirror MultiNeRF's: an encoding of the Gaussian feeds `net_depth` dense layers of
   `net_width` (with the input concatenated again after `skip_layer`); density comes from the last
   of them; colour from a bottleneck concatenated with the encoded view direction.
+
+  `encoding` picks the Gaussian's encoding, decided when tracing: 'ipe' (`min_deg_point`,
+  `max_deg_point`) or 'grid' (`GridEncoding`, under the parameter name 'grid', sized by the
+  `grid_*` attributes; `grid_box` is set by the Model). With 'ipe' no grid code is traced.
   """
   net_depth: int = 8
   net_width: int = 256
@@ -45,6 +95,15 @@ class MLP(nn.Module):
   rgb_padding: float = 0.001
   use_viewdirs: bool = True
   disable_rgb: bool = False
+  encoding: str = 'ipe'
+  ipe_basis: str = 'identity'
+  grid_num_levels: int = 8
+  grid_min_resolution: int = 16
+  grid_max_resolution: int = 128
+  grid_log2_table_size: int = 17
+  grid_features_per_level: int = 2
+  grid_multisamples: int = 6
+  grid_box: tuple | None = None
 
   @nn.compact
   def __call__(
@@ -56,21 +115,25 @@ class MLP(nn.Module):
       means: [N, 3] Gaussian means (contracted for unbounded scenes).
       covs: [N, 3, 3] their covariances.
       viewdirs: [N, 3] unit view directions (unused if `disable_rgb` or not `use_viewdirs`).
-      conditioning: [N, C] filter-parameter features appended to the encoding, or None (no
-        filters: no extra inputs, parameters or FLOPs).
+      conditioning: [R, C] per-ray filter-parameter features, N = R * S with the samples of a
+        ray contiguous, or None (no filters: no extra inputs, parameters or FLOPs). They act
+        as extra inputs of the first layer (and of the layer after the skip), like features
+        concatenated to the encoding, but their product with the weights is taken once per
+        ray and added to every sample's pre-activation: S times fewer FLOPs.
 
     Returns:
       density [N] (per unit world length, >= 0) and linear rgb [N, 3] in [-pad, 1 + pad],
       or None for a density-only (proposal) MLP.
     """
     dense = lambda width: nn.Dense(width, kernel_init=nn.initializers.he_uniform())
-    mean_b, var_b = coord.lift_and_diagonalize(means, covs, coord.identity_basis())
-    x = coord.integrated_pos_enc(mean_b, var_b, self.min_deg_point, self.max_deg_point)
-    if conditioning is not None:
-      x = jnp.concatenate([x, conditioning], axis=-1)
-    inputs = x
+    inputs = self._encode(means, covs)
+    x = inputs
     for i in range(self.net_depth):
-      x = nn.relu(dense(self.net_width)(x))
+      x = dense(self.net_width)(x)
+      if conditioning is not None and i in (0, self.skip_layer):  # The layers that see inputs.
+        x = _add_per_ray(x, nn.Dense(self.net_width, use_bias=False,
+                                     name=f'conditioning_{i}')(conditioning))
+      x = nn.relu(x)
       if i == self.skip_layer - 1 and i < self.net_depth - 1:
         x = jnp.concatenate([x, inputs], axis=-1)
     density = nn.softplus(nn.Dense(1)(x)[..., 0] + self.density_bias)
@@ -84,6 +147,45 @@ class MLP(nn.Module):
       y = nn.relu(dense(self.net_width_viewdirs)(y))
     rgb = nn.sigmoid(nn.Dense(3)(y)) * (1 + 2 * self.rgb_padding) - self.rgb_padding
     return density, rgb
+
+  def _encode(self, means: jax.Array, covs: jax.Array) -> jax.Array:
+    """[N, D] features of the Gaussians, pre-filtered by them (IPE or grid)."""
+    if self.encoding == 'ipe':
+      mean_b, var_b = coord.lift_and_diagonalize(means, covs, ipe_basis(self.ipe_basis))
+      return coord.integrated_pos_enc(mean_b, var_b, self.min_deg_point, self.max_deg_point)
+    if self.encoding != 'grid':
+      raise errors.FilteredNerfError(
+          f'{type(self).__name__}.encoding: {self.encoding!r} is not "ipe" or "grid"')
+    if self.grid_box is None:
+      raise errors.FilteredNerfError(
+          'Model.grid_box: not set, and a bounded scene needs it for the grid encoding '
+          '(train_utils.construct_model sets it from the training cameras)')
+    return GridEncoding(
+        box=self.grid_box, num_levels=self.grid_num_levels,
+        min_resolution=self.grid_min_resolution, max_resolution=self.grid_max_resolution,
+        log2_table_size=self.grid_log2_table_size,
+        features_per_level=self.grid_features_per_level,
+        num_multisamples=self.grid_multisamples, name='grid')(means, covs)
+
+
+def _add_per_ray(x: jax.Array, per_ray: jax.Array) -> jax.Array:
+  """x [R * S, W] (the samples of a ray contiguous) plus per_ray [R, W] on each of its samples."""
+  num_rays = per_ray.shape[0]
+  return (x.reshape(num_rays, -1, x.shape[-1]) + per_ray[:, None, :]).reshape(x.shape)
+
+
+def ipe_basis(name: str) -> np.ndarray:
+  """The IPE's directions [3, D]: 'identity' (the axes, Mip-NeRF's diagonal IPE, D = 3), or
+  'icosahedron_6' / 'icosahedron_21' (coord.icosahedron_basis with 1 / 2 subdivisions; 21 is
+  Mip-NeRF 360's). Unlike the axes they keep the shape of flat and elongated Gaussians (a lens
+  beam, a motion streak) in the encoding, for D / 3 times the encoding's width."""
+  bases = {'identity': coord.identity_basis,
+           'icosahedron_6': lambda: coord.icosahedron_basis(1),
+           'icosahedron_21': lambda: coord.icosahedron_basis(2)}
+  if name not in bases:
+    raise errors.FilteredNerfError(
+        f'MLP.ipe_basis: {name!r} is not one of {", ".join(sorted(bases))}')
+  return bases[name]()
 
 
 @gin.configurable
@@ -119,6 +221,10 @@ class Model(nn.Module):
     filters: the kernels the model is conditioned on (internal/filters.py), bound to the scene;
       each adds its covariance to every sample and its features to every MLP's input, and reads
       its parameters from the rays.
+    grid_box: ((lo), (hi)), the world box a grid encoding spans in a bounded scene (scene units;
+      `train_utils.construct_model` sets it to the training rays' frustums, padded). Unused by
+      IPE MLPs; a contracted scene's grid spans `CONTRACTED_BOX`. A trained model keeps the box
+      it was trained with (it is saved among its parameters).
   """
   num_prop_samples: int = 64
   num_nerf_samples: int = 32
@@ -131,6 +237,7 @@ class Model(nn.Module):
   single_jitter: bool = True
   background: tuple[float, float, float] = (1.0, 1.0, 1.0)
   filters: tuple = ()
+  grid_box: tuple | None = None
 
   @nn.compact
   def __call__(
@@ -147,7 +254,9 @@ class Model(nn.Module):
       One dict per level, proposal levels first: 'sdist' [R, S+1], 'weights' [R, S]; the last
       level also 'rgb' [R, 3], 'acc' [R], 'depth' [R] (depth along the optical axis).
     """
-    prop_mlp, nerf_mlp = PropMLP(name='PropMLP'), NerfMLP(name='NerfMLP')
+    box = CONTRACTED_BOX if self.contract_scene else self.grid_box
+    prop_mlp = PropMLP(name='PropMLP', grid_box=box)
+    nerf_mlp = NerfMLP(name='NerfMLP', grid_box=box)
     t_to_s, s_to_t = stepfun.construct_ray_warps(self.ray_warp, rays.near, rays.far)
     del t_to_s  # Sampling happens in s throughout; only s -> t is needed.
     sdist = jnp.broadcast_to(jnp.array([0.0, 1.0]), rays.near.shape[:-1] + (2,))
@@ -192,7 +301,7 @@ class Model(nn.Module):
         x[:, None, :], (num_rays, num_samples, x.shape[-1])).reshape(num_rays * num_samples, -1)
     conditioning = None
     if self.filters:
-      conditioning = per_sample(jnp.concatenate([f.features(rays) for f in self.filters], -1))
+      conditioning = jnp.concatenate([f.features(rays) for f in self.filters], -1)
     density, rgb = mlp(means.reshape(-1, 3), covs.reshape(-1, 3, 3), per_sample(rays.viewdirs),
                        conditioning)
     density = density.reshape(num_rays, num_samples)

@@ -19,6 +19,7 @@ from internal import configs
 from internal import datasets
 from internal import errors
 from internal import filters as filters_lib
+from internal import grid_encoding
 from internal import image
 from internal import losses
 from internal import models
@@ -50,13 +51,36 @@ def learning_rate_schedule(config: configs.Config) -> Callable[[jax.Array], jax.
   return schedule
 
 
-def create_optimizer(config: configs.Config) -> optax.GradientTransformation:
-  """Adam on the schedule, after global-norm gradient clipping (if enabled)."""
-  adam = optax.adam(learning_rate_schedule(config), b1=config.adam_beta1, b2=config.adam_beta2,
-                    eps=config.adam_eps)
+def param_labels(params) -> Any:
+  """The optimiser group of every parameter: 'grid' for grid tables, 'frozen' for a grid's box
+  (never trained), 'mlp' for the rest."""
+  def label(path, _):
+    keys = [getattr(k, 'key', None) for k in path]
+    if 'grid' not in keys:
+      return 'mlp'
+    return 'frozen' if keys[-1] == 'box' else 'grid'
+  return jax.tree_util.tree_map_with_path(label, params)
+
+
+def create_optimizer(config: configs.Config, params=None) -> optax.GradientTransformation:
+  """Adam on the schedule, after global-norm gradient clipping (if enabled).
+
+  When `params` hold grid tables (decided from the tree's structure, at trace time), the tables
+  get their own Adam at `config.grid_lr_multiplier` times the schedule (no weight decay) and the
+  grids' boxes stay fixed; otherwise (IPE models) the optimiser is the plain Adam.
+  """
+  schedule = learning_rate_schedule(config)
+  adam = lambda lr: optax.adam(lr, b1=config.adam_beta1, b2=config.adam_beta2,
+                               eps=config.adam_eps)
+  optimizer = adam(schedule)
+  labels = None if params is None else param_labels(params)
+  if labels is not None and 'grid' in jax.tree_util.tree_leaves(labels):
+    grid_schedule = lambda step: config.grid_lr_multiplier * schedule(step)
+    optimizer = optax.multi_transform(
+        {'mlp': optimizer, 'grid': adam(grid_schedule), 'frozen': optax.set_to_zero()}, labels)
   if config.grad_max_norm > 0:
-    return optax.chain(optax.clip_by_global_norm(config.grad_max_norm), adam)
-  return adam
+    return optax.chain(optax.clip_by_global_norm(config.grad_max_norm), optimizer)
+  return optimizer
 
 
 def make_mesh(devices: list[jax.Device] | None = None) -> Mesh:
@@ -70,7 +94,7 @@ def create_train_state(model: models.Model, config: configs.Config, mesh: Mesh) 
   params = jax.jit(lambda r, x: model.init(r, None, x, 1.0))(
       init_rng, example_rays(1, model))['params']
   state = TrainState(step=jnp.zeros((), jnp.int32), params=params,
-                     opt_state=create_optimizer(config).init(params),
+                     opt_state=create_optimizer(config, params).init(params),
                      skipped_steps=jnp.zeros((), jnp.int32))
   return jax.device_put(state, NamedSharding(mesh, PartitionSpec()))
 
@@ -145,10 +169,10 @@ def make_train_step(model: models.Model, config: configs.Config, mesh: Mesh):
   A step whose loss or gradients are not finite leaves parameters and optimiser state as they
   were and counts itself in `skipped_steps`.
   """
-  optimizer = create_optimizer(config)
   replicated = NamedSharding(mesh, PartitionSpec())
 
   def step_fn(state: TrainState, batch: Batch) -> tuple[TrainState, dict[str, jax.Array]]:
+    optimizer = create_optimizer(config, state.params)  # Its groups follow the param tree.
     rng = jax.random.fold_in(jax.random.PRNGKey(config.seed), state.step)
     train_frac = state.step / config.max_steps
     grad_fn = jax.value_and_grad(compute_loss, has_aux=True)
@@ -212,10 +236,31 @@ def make_monte_carlo_render_fn(
 
 def construct_model(config: configs.Config, split: datasets.SceneSplit) -> models.Model:
   """The gin-configured model, compositing over the config's background, with its filters
-  bound to the split's depth range and scale."""
+  bound to the split's depth range and scale, and (bounded scenes, unless `Model.grid_box` is
+  bound) the box of the split's ray frustums for grid encodings.
+
+  The box only initialises a grid: a trained model keeps the box it was trained with, whatever
+  split it is later constructed with."""
   model = models.Model(background=tuple(config.background))
-  return model.clone(filters=filters_lib.bind_to_scene(
+  model = model.clone(filters=filters_lib.bind_to_scene(
       model.filters, split.near, split.far, split.world_scale))
+  if model.grid_box is None and not model.contract_scene:
+    model = model.clone(grid_box=scene_grid_box(split))
+  return model
+
+
+def scene_grid_box(split: datasets.SceneSplit) -> tuple:
+  """The box of every point between near and far on the split's pixel rays (from each view's
+  border pixels, which bound its frustum), padded by 5% on each side."""
+  border = lambda x: np.concatenate([x[0], x[-1], x[:, 0], x[:, -1]])
+  origins, directions = [], []
+  for i in range(len(split.names)):
+    rays = split.rays(i)
+    origins.append(border(np.asarray(rays.origins)))
+    directions.append(border(np.asarray(rays.directions)))
+  box = grid_encoding.frustum_box(np.concatenate(origins), np.concatenate(directions),
+                                  split.near, split.far)
+  return tuple(tuple(float(v) for v in corner) for corner in box)
 
 
 def example_rays(num_rays: int, model: models.Model) -> camera_utils.Rays:

@@ -68,9 +68,10 @@ def test_model_without_filters_has_no_conditioning_inputs(lens):
   filtered = plain.clone(filters=(lens,))
   p_plain = plain.init(jax.random.PRNGKey(0), None, rays, 1.0)['params']
   p_lens = filtered.init(jax.random.PRNGKey(0), None, lens.identity_params(rays), 1.0)['params']
-  width = lambda p, mlp: p[mlp]['Dense_0']['kernel'].shape[0]
   for mlp in ('NerfMLP', 'PropMLP'):  # The lens reaches every level, proposal included.
-    assert width(p_lens, mlp) == width(p_plain, mlp) + lens.num_features
+    assert 'conditioning_0' not in p_plain[mlp]
+    assert p_lens[mlp]['conditioning_0']['kernel'].shape[0] == lens.num_features
+    assert p_lens[mlp]['Dense_0']['kernel'].shape == p_plain[mlp]['Dense_0']['kernel'].shape
 
 
 def test_aperture_changes_the_render_and_zero_aperture_equals_the_monte_carlo_sharp_render(lens):
@@ -165,6 +166,8 @@ def test_lens_and_motion_model_has_both_conditionings(lens, motion):
   model = models.Model(num_prop_samples=8, num_nerf_samples=4, filters=(motion, lens))
   plain = models.Model(num_prop_samples=8, num_nerf_samples=4)
   init = lambda m, r: m.init(jax.random.PRNGKey(0), None, r, 1.0)['params']
-  width = lambda p: p['NerfMLP']['Dense_0']['kernel'].shape[0]
   both = init(model, motion.identity_params(lens.identity_params(rays)))
-  assert width(both) == width(init(plain, rays)) + lens.num_features + motion.num_features
+  for mlp in ('NerfMLP', 'PropMLP'):
+    assert (both[mlp]['conditioning_0']['kernel'].shape[0]
+            == lens.num_features + motion.num_features)
+    assert 'conditioning_0' not in init(plain, rays)[mlp]

@@ -70,3 +70,27 @@ def test_gin_bindings_reach_the_mlps():
   params = model.init(jax.random.PRNGKey(0), None, _rays(2), 1.0)['params']
   assert params['NerfMLP']['Dense_0']['kernel'].shape[-1] == 24
   assert params['PropMLP']['Dense_0']['kernel'].shape[-1] == 16
+
+
+def test_per_ray_conditioning_reaches_exactly_its_own_rays_samples():
+  # The conditioning is multiplied by its weights once per ray and added to that ray's samples
+  # (contiguous in the flat [R * S] layout): changing ray 1's features changes its samples only.
+  num_rays, num_samples = 3, 5
+  rng = np.random.default_rng(0)
+  means = rng.normal(size=(num_rays * num_samples, 3)).astype(np.float32)
+  covs = np.broadcast_to(0.01 * np.eye(3, dtype=np.float32), (num_rays * num_samples, 3, 3))
+  viewdirs = np.broadcast_to(np.array([0, 0, -1], np.float32), (num_rays * num_samples, 3))
+  conditioning = rng.normal(size=(num_rays, 4)).astype(np.float32)
+  mlp = models.MLP(net_depth=2, net_width=16, skip_layer=1, bottleneck_width=8,
+                   net_width_viewdirs=8, max_deg_point=4)
+  params = mlp.init(jax.random.PRNGKey(0), means, covs, viewdirs, conditioning)
+  assert set(params['params']) >= {'conditioning_0', 'conditioning_1'}  # Input and skip layers.
+  density, rgb = mlp.apply(params, means, covs, viewdirs, conditioning)
+  changed = conditioning.copy()
+  changed[1] += 1.0
+  density2, rgb2 = mlp.apply(params, means, covs, viewdirs, changed)
+  moved = np.any(np.abs(np.asarray(rgb2 - rgb)) > 1e-7, axis=-1) | (
+      np.abs(np.asarray(density2 - density)) > 1e-7)
+  np.testing.assert_array_equal(moved.reshape(num_rays, num_samples),
+                                [[False] * num_samples, [True] * num_samples,
+                                 [False] * num_samples])

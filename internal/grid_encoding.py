@@ -1,0 +1,244 @@
+"""A multi-resolution grid encoding of sample Gaussians, pre-filtered by them. Pure functions.
+
+The grid analogue of the integrated positional encoding (DESIGN.md section 1): the features of a
+sample are (an approximation of) the average of a multi-resolution grid's features over the
+sample's Gaussian, so that lens and motion covariances blur the field in the directions they
+spread, and levels much finer than the Gaussian fade out.
+
+Notation:
+  - `mean` [..., 3], `cov` [..., 3, 3]: a sample's Gaussian (mu, Sigma) in the grid's unit cube
+    [0, 1]^3 (see `normalize_to_box`: world or contracted coordinates mapped affinely).
+  - Level l has resolution n_l: n_l cells, n_l + 1 vertices per axis; its table holds T_l rows
+    of F features. A vertex (i, j, k) reads row `i + (n+1) (j + (n+1) k)` when (n+1)^3 <= T_l
+    (dense: no collisions; then T_l = (n+1)^3), else the spatial hash
+    `(i * 1 ^ j * 2654435761 ^ k * 805459861) mod T_l` (instant-NGP's). Each level has its own
+    [T_l, F] table.
+  - f_l(x) [F]: trilinear interpolation of level l's vertex features at x (points outside the
+    cube read the nearest boundary cell).
+
+The encoding (`encode`) of (mu, Sigma) at level l is
+
+    feature_l = w_l(Sigma) * mean_k f_l(mu + L u_k),
+
+two approximations of E_{x ~ N(mu, Sigma)}[f_l(x)] combined:
+  1. Multisampling: L L^T = Sigma (`cholesky_3x3`), and the u_k are K fixed offsets with mean 0
+     and second moment I (`unit_offsets`): K = 6, the symmetric points +-sqrt(3) e_i (the
+     unscented transform's sigma points; odd moments vanish, so the average is exact for every
+     polynomial of degree <= 3), or K = 4, a regular tetrahedron (exact to degree 2). The points
+     mu + L u_k have exactly the Gaussian's mean and covariance. This captures what varies
+     smoothly at the Gaussian's scale, in the directions Sigma spreads: an anisotropic Sigma (a
+     lens beam, a motion streak) blurs along its long axes only. K = 1 (the mean alone) skips
+     it, for K times fewer lookups, and keeps only part 2.
+  2. Level attenuation (Zip-NeRF's): `w_l = erf(1 / sqrt(8 s2 n_l^2))` with `s2 = tr(Sigma)/3`,
+     the Gaussian's mean per-axis variance. It is the probability that a 1-D Gaussian of variance
+     s2 falls within the cell-wide interval (-1/(2 n_l), 1/(2 n_l)): ~1 for levels whose cells
+     are wide compared with the Gaussian (their features are smooth at its scale, and part 1 is
+     accurate), ~0.4 / (sqrt(s2) n_l) -> 0 for cells much finer than it, whose content a few
+     points cannot average (hash collisions make fine levels rough at their cell scale). It is
+     isotropic: the direction of a blur comes from part 1 only.
+Zero covariance gives the plain trilinear lookup at mu (L = 0, w = 1; exactly for K = 1, to
+float rounding of the mean of K equal values otherwise).
+
+Tested against brute force (tests/test_grid_encoding.py): the multisample average matches the
+Monte Carlo Gaussian average to 0.02 for features varying over 12 cells under Gaussians up to
+1.5 cells wide; the whole encoding matches it to 0.02 where sigma n_l <= 0.15; w_l matches the
+Monte Carlo mass within a cell to 0.005; on a random level under Gaussians 2-4 cells wide, the
+encoding's RMS is within a factor 2 of the Monte Carlo average's.
+
+Everything broadcasts over leading dimensions; the table is the only learned input.
+"""
+
+from typing import Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+_HASH_PRIMES = (1, 2654435761, 805459861)
+# Relative jitter added to the diagonal before the Cholesky factorisation, in units of the mean
+# variance tr(Sigma)/3: keeps singular covariances (rank-1 streaks) factorisable, and is exactly
+# zero for a zero covariance.
+CHOLESKY_JITTER = 1e-6
+
+
+def level_resolutions(num_levels: int, min_resolution: int, max_resolution: int
+                      ) -> tuple[int, ...]:
+  """Resolutions growing geometrically from min to max (both included), as instant-NGP's."""
+  if num_levels == 1:
+    return (int(min_resolution),)
+  growth = (max_resolution / min_resolution) ** (1 / (num_levels - 1))
+  return tuple(int(round(min_resolution * growth**l)) for l in range(num_levels))
+
+
+def level_table_sizes(resolutions: Sequence[int], max_table_size: int) -> tuple[int, ...]:
+  """Rows per level: every vertex (dense) when they fit in `max_table_size`, else hashed."""
+  return tuple(min((n + 1)**3, max_table_size) for n in resolutions)
+
+
+def vertex_index(ijk: jax.Array, resolution: int, table_size: int) -> jax.Array:
+  """Table row [...] of integer vertices ijk [..., 3] of a level (dense or hashed, see above)."""
+  return _combine_axes([ijk[..., a] for a in range(3)], resolution, table_size)
+
+
+def _combine_axes(coords: Sequence[jax.Array], resolution: int, table_size: int) -> jax.Array:
+  """Table rows of vertices given per-axis integer coordinates that broadcast together."""
+  if (resolution + 1)**3 <= table_size:
+    stride = resolution + 1
+    return coords[0] + stride * (coords[1] + stride * coords[2])
+  hashed = [c.astype(jnp.uint32) * np.uint32(p) for c, p in zip(coords, _HASH_PRIMES)]
+  hashed = hashed[0] ^ hashed[1] ^ hashed[2]
+  if table_size & (table_size - 1) == 0:  # A power of two: the modulo is a mask.
+    return (hashed & np.uint32(table_size - 1)).astype(jnp.int32)
+  return (hashed % np.uint32(table_size)).astype(jnp.int32)
+
+
+def _cell_corners(x: jax.Array, resolution: int, table_size: int
+                  ) -> tuple[jax.Array, jax.Array]:
+  """Rows [N, 8] of the 8 vertices of the cell holding each x [N, 3] and their trilinear
+  weights [N, 8]; corner 4 bx + 2 by + bz is the vertex lower + (bx, by, bz)."""
+  pos = jnp.clip(x, 0.0, 1.0) * resolution
+  base = jnp.clip(jnp.floor(pos), 0, resolution - 1)
+  frac = pos - base
+  lower = base.astype(jnp.int32)
+  coords = jnp.stack([lower, lower + 1], axis=-1)            # [N, 3, 2]
+  weights = jnp.stack([1 - frac, frac], axis=-1)             # [N, 3, 2]
+  # Axis a varies along dimension a of a [N, 2, 2, 2] block: products/hashes by broadcasting.
+  per_axis = lambda v, a: v[:, a].reshape((-1,) + tuple(2 if b == a else 1 for b in range(3)))
+  rows = _combine_axes([per_axis(coords, a) for a in range(3)], resolution, table_size)
+  w = per_axis(weights, 0) * per_axis(weights, 1) * per_axis(weights, 2)
+  return rows.reshape(-1, 8), w.reshape(-1, 8)
+
+
+def grid_lookup(tables: Sequence[jax.Array], x: jax.Array, resolutions: Sequence[int]
+                ) -> jax.Array:
+  """Plain trilinear lookup of every level at points x [N, 3] in the unit cube.
+
+  Args:
+    tables: per level, [T_l, F] (`level_table_sizes` rows; dense or hashed follows from it).
+    x: [N, 3] points; outside the cube they read the nearest boundary cell.
+    resolutions: static, per level.
+
+  Returns:
+    [N, L, F] features f_l(x).
+  """
+  features = []
+  for table, n in zip(tables, resolutions):
+    rows, weights = _cell_corners(x, n, table.shape[0])
+    # Rows are in range by construction; an unchecked gather skips the out-of-range fill. One
+    # gather (and one scatter-add in the backward pass) per level: XLA runs them in parallel.
+    values = jnp.asarray(table).at[rows].get(mode='promise_in_bounds')   # [N, 8, F]
+    features.append(jnp.einsum('nc,ncf->nf', weights, values))
+  return jnp.stack(features, axis=1)
+
+
+def _safe_sqrt(x: jax.Array) -> jax.Array:
+  """sqrt(max(x, 0)) with a finite gradient everywhere (0 at x <= 0)."""
+  positive = x > 0
+  return jnp.where(positive, jnp.sqrt(jnp.where(positive, x, 1.0)), 0.0)
+
+
+def _safe_div(a: jax.Array, b: jax.Array) -> jax.Array:
+  """a / b where b > 0, else 0, with finite gradients."""
+  positive = b > 0
+  return jnp.where(positive, a / jnp.where(positive, b, 1.0), 0.0)
+
+
+def cholesky_3x3(cov: jax.Array) -> jax.Array:
+  """Lower-triangular L [..., 3, 3] with L L^T = Sigma (+ a relative jitter), in closed form.
+
+  Robust to singular and zero covariances: the diagonal gains `CHOLESKY_JITTER * tr(Sigma)/3`
+  (exactly zero for Sigma = 0, which gives L = 0), and negative pivots from round-off are
+  clamped to zero. Elementwise arithmetic only (no batched LAPACK call), finite gradients.
+  """
+  jitter = CHOLESKY_JITTER * jnp.trace(cov, axis1=-2, axis2=-1) / 3
+  a = cov + jitter[..., None, None] * jnp.eye(3, dtype=cov.dtype)
+  l00 = _safe_sqrt(a[..., 0, 0])
+  l10 = _safe_div(a[..., 1, 0], l00)
+  l20 = _safe_div(a[..., 2, 0], l00)
+  l11 = _safe_sqrt(a[..., 1, 1] - l10**2)
+  l21 = _safe_div(a[..., 2, 1] - l20 * l10, l11)
+  l22 = _safe_sqrt(a[..., 2, 2] - l20**2 - l21**2)
+  zero = jnp.zeros_like(l00)
+  return jnp.stack([jnp.stack([l00, zero, zero], -1),
+                    jnp.stack([l10, l11, zero], -1),
+                    jnp.stack([l20, l21, l22], -1)], -2)
+
+
+def unit_offsets(num_points: int = 6) -> np.ndarray:
+  """Multisample offsets u_k [K, 3] with mean 0 and second moment I (K = 6 or 4), or the mean
+  alone (K = 1).
+
+  6: +-sqrt(3) e_i, symmetric (odd moments vanish: exact for polynomials of degree <= 3);
+  4: the regular tetrahedron (+-1, +-1, +-1) with an even number of minus signs (exact for
+     degree <= 2);
+  1: the origin: no multisampling, the encoding keeps only the level attenuation.
+  """
+  if num_points == 6:
+    eye = np.sqrt(3.0) * np.eye(3, dtype=np.float32)
+    return np.concatenate([eye, -eye], axis=0)
+  if num_points == 4:
+    return np.array([[1, 1, 1], [1, -1, -1], [-1, 1, -1], [-1, -1, 1]], np.float32)
+  if num_points == 1:
+    return np.zeros((1, 3), np.float32)
+  raise ValueError(f'num_points must be 1, 4 or 6, got {num_points}')
+
+
+def multisample(mean: jax.Array, cov: jax.Array, num_points: int = 6) -> jax.Array:
+  """Points [..., K, 3] mu + L u_k: for K = 4 or 6 they have the Gaussian's mean and covariance."""
+  if num_points == 1:
+    return mean[..., None, :]
+  chol = cholesky_3x3(cov)
+  return mean[..., None, :] + jnp.einsum('...ij,kj->...ki', chol, unit_offsets(num_points))
+
+
+def level_weights(cov: jax.Array, resolutions: Sequence[int]) -> jax.Array:
+  """Attenuation w_l = erf(1 / sqrt(8 s2 n_l^2)), s2 = tr(Sigma)/3, [..., L]; 1 at Sigma = 0."""
+  s2 = jnp.trace(cov, axis1=-2, axis2=-1) / 3
+  arg = 8 * s2[..., None] * jnp.asarray(resolutions, cov.dtype)**2
+  positive = arg > 0
+  return jnp.where(positive, jax.lax.erf(jax.lax.rsqrt(jnp.where(positive, arg, 1.0))), 1.0)
+
+
+def encode(tables: Sequence[jax.Array], mean: jax.Array, cov: jax.Array,
+           resolutions: Sequence[int], num_points: int = 6) -> jax.Array:
+  """Features of Gaussians pre-filtered by them: w_l * mean_k f_l(mu + L u_k), see the module.
+
+  Args:
+    tables: per level, [T_l, F].
+    mean: [N, 3] Gaussian means in the unit cube; cov: [N, 3, 3] their covariances there.
+    resolutions: static, per level.
+    num_points: multisamples per Gaussian (`unit_offsets`); the cost grows linearly with it.
+
+  Returns:
+    [N, L * F] features, level-major.
+  """
+  points = multisample(mean, cov, num_points)                            # [N, K, 3]
+  num, k = points.shape[:2]
+  features = grid_lookup(tables, points.reshape(num * k, 3), resolutions)
+  features = jnp.mean(features.reshape((num, k) + features.shape[1:]), axis=1)  # [N, L, F]
+  features = level_weights(cov, resolutions)[..., None] * features
+  return features.reshape(num, -1)
+
+
+def normalize_to_box(mean: jax.Array, cov: jax.Array, box: jax.Array
+                     ) -> tuple[jax.Array, jax.Array]:
+  """Maps Gaussians affinely from the box [lo, hi] ([2, 3]) onto the unit cube."""
+  scale = 1.0 / (box[1] - box[0])
+  return (mean - box[0]) * scale, cov * (scale[:, None] * scale[None, :])
+
+
+def frustum_box(origins: np.ndarray, directions: np.ndarray, near: float, far: float,
+                padding: float = 0.05) -> np.ndarray:
+  """The axis-aligned box [2, 3] of every point o + t d, t in [near, far], of the given rays,
+  widened by `padding` times its extent on each side: every sample of these rays lies in it.
+
+  Args:
+    origins, directions: [..., 3] rays (t is depth: the box of the segments is the box of their
+      endpoints).
+    near, far: the depth range.
+  """
+  ends = np.concatenate([(origins + near * directions).reshape(-1, 3),
+                         (origins + far * directions).reshape(-1, 3)])
+  lo, hi = ends.min(axis=0), ends.max(axis=0)
+  pad = padding * (hi - lo) + 1e-6 * max(1.0, float(np.abs(ends).max()))
+  return np.stack([lo - pad, hi + pad]).astype(np.float32)

@@ -1,0 +1,423 @@
+"""Tests of internal/grid_encoding.py against brute force, and of the grid-encoded model.
+
+Brute-force references: a per-vertex numpy trilinear interpolation, and Monte Carlo averages of
+a level's features over Gaussian samples.
+"""
+
+import gin
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+import pytest
+
+from internal import camera_utils
+from internal import configs
+from internal import datasets
+from internal import errors
+from internal import filters
+from internal import grid_encoding as ge
+from internal import models
+from internal import train_utils
+
+
+def _dense_level(resolution: int, values_fn) -> tuple[list, tuple]:
+  """One dense level (tables, resolutions) whose vertex (i, j, k) holds values_fn(i, j, k) [F]."""
+  idx = np.arange(resolution + 1)
+  i, j, k = np.meshgrid(idx, idx, idx, indexing='ij')
+  ijk = np.stack([i, j, k], -1).reshape(-1, 3)
+  rows = np.asarray(ge.vertex_index(jnp.asarray(ijk), resolution, (resolution + 1)**3))
+  table = np.zeros(((resolution + 1)**3, values_fn(0, 0, 0).shape[-1]), np.float32)
+  table[rows] = values_fn(ijk[:, 0], ijk[:, 1], ijk[:, 2]).T.reshape(-1, table.shape[1])
+  return [jnp.asarray(table)], (resolution,)
+
+
+def _smooth(period: float, axis: int = 0):
+  """Level features [2, ...] varying smoothly over `period` cells along `axis` (sin, cos)."""
+  def fn(i, j, k):
+    c = np.asarray([i, j, k], np.float64)[axis] * 2 * np.pi / period
+    return np.stack([np.sin(c + 0.3), np.cos(0.5 * c)]).astype(np.float32)
+  return fn
+
+
+def _random_cov(rng, n, scale):
+  a = rng.normal(size=(n, 3, 3)) * scale
+  return (a @ np.swapaxes(a, -1, -2)).astype(np.float32)
+
+
+def _random_tables(rng, resolutions, max_table_size, features):
+  return [jnp.asarray(rng.normal(size=(size, features)).astype(np.float32))
+          for size in ge.level_table_sizes(resolutions, max_table_size)]
+
+
+def _monte_carlo(tables, resolutions, mean, cov, num=1 << 16, seed=0):
+  """E_{x ~ N(mean, cov)}[f_l(x)] [N, L, F] by brute force."""
+  rng = np.random.default_rng(seed)
+  out = []
+  for m, c in zip(mean, cov):
+    x = rng.multivariate_normal(m, c, size=num, method='eigh').astype(np.float32)
+    out.append(np.mean(np.asarray(ge.grid_lookup(tables, jnp.asarray(x), resolutions)), 0))
+  return np.stack(out)
+
+
+def test_level_resolutions_and_tables_are_dense_where_the_vertices_fit():
+  resolutions = ge.level_resolutions(8, 16, 256)
+  assert resolutions[0] == 16 and resolutions[-1] == 256
+  assert all(b > a for a, b in zip(resolutions, resolutions[1:]))
+  sizes = ge.level_table_sizes(resolutions, 2**17)
+  assert sizes[0] == 17**3 and sizes[-1] == 2**17
+
+
+def test_dense_levels_index_every_vertex_once_and_hashed_levels_stay_in_the_table():
+  n = 7
+  idx = np.arange(n + 1)
+  ijk = np.stack(np.meshgrid(idx, idx, idx, indexing='ij'), -1).reshape(-1, 3)
+  rows = np.asarray(ge.vertex_index(jnp.asarray(ijk), n, (n + 1)**3))
+  assert sorted(rows.tolist()) == list(range((n + 1)**3))
+  n, size = 300, 2**14
+  ijk = np.random.default_rng(0).integers(0, n + 1, size=(10000, 3))
+  rows = np.asarray(ge.vertex_index(jnp.asarray(ijk), n, size))
+  assert rows.min() >= 0 and rows.max() < size
+  assert len(np.unique(rows)) > 0.4 * size  # Spread over the table, not a few rows.
+
+
+def test_plain_lookup_matches_brute_force_trilinear_interpolation():
+  rng = np.random.default_rng(1)
+  resolutions = (3, 5, 40)
+  tables = _random_tables(rng, resolutions, 2**10, 2)  # Dense, dense, hashed.
+  x = rng.uniform(-0.1, 1.1, size=(50, 3)).astype(np.float32)  # Some outside the cube.
+  got = np.asarray(ge.grid_lookup(tables, jnp.asarray(x), resolutions))
+  for level, (n, table) in enumerate(zip(resolutions, tables)):
+    pos = np.clip(x, 0, 1) * n
+    base = np.clip(np.floor(pos), 0, n - 1)
+    frac = pos - base
+    want = np.zeros((len(x), 2))
+    for corner in np.ndindex(2, 2, 2):
+      vertex = (base + corner).astype(np.int32)
+      w = np.prod(np.where(np.array(corner) == 1, frac, 1 - frac), axis=-1)
+      rows = np.asarray(ge.vertex_index(jnp.asarray(vertex), n, table.shape[0]))
+      want += w[:, None] * np.asarray(table)[rows]
+    np.testing.assert_allclose(got[:, level], want, rtol=1e-5, atol=1e-5)
+
+
+def test_zero_covariance_gives_exactly_the_plain_lookup():
+  rng = np.random.default_rng(2)
+  resolutions = ge.level_resolutions(4, 4, 64)
+  tables = _random_tables(rng, resolutions, 2**12, 3)
+  mean = jnp.asarray(rng.uniform(size=(20, 3)).astype(np.float32))
+  plain = ge.grid_lookup(tables, mean, resolutions).reshape(20, -1)
+  encoded = ge.encode(tables, mean, jnp.zeros((20, 3, 3)), resolutions, 1)
+  np.testing.assert_array_equal(np.asarray(encoded), np.asarray(plain))
+  for k in (4, 6):  # The mean of k equal lookups: equal up to float32 rounding.
+    encoded = ge.encode(tables, mean, jnp.zeros((20, 3, 3)), resolutions, k)
+    np.testing.assert_allclose(np.asarray(encoded), np.asarray(plain), rtol=3e-7, atol=3e-7)
+
+
+@pytest.mark.parametrize('num_points', [4, 6])
+def test_multisamples_have_the_gaussians_mean_and_covariance(num_points):
+  rng = np.random.default_rng(3)
+  mean = rng.uniform(size=(30, 3)).astype(np.float32)
+  cov = _random_cov(rng, 30, 0.1)
+  cov[0] = 0.0
+  cov[1] = np.outer([1.0, 2.0, -1.0], [1.0, 2.0, -1.0]) * 1e-3  # Rank one: a motion streak.
+  points = np.asarray(ge.multisample(jnp.asarray(mean), jnp.asarray(cov), num_points), np.float64)
+  np.testing.assert_allclose(points.mean(1), mean, atol=1e-6)
+  centred = points - points.mean(1, keepdims=True)
+  sample_cov = np.einsum('nki,nkj->nij', centred, centred) / num_points
+  np.testing.assert_allclose(sample_cov, cov, rtol=1e-4, atol=1e-6 * np.abs(cov).max())
+
+
+def test_cholesky_factors_full_singular_and_zero_covariances():
+  rng = np.random.default_rng(4)
+  cov = _random_cov(rng, 5, 1.0)
+  cov[1] = np.diag([1.0, 0.0, 1e-3])
+  cov[2] = np.outer([0.3, -1.0, 2.0], [0.3, -1.0, 2.0])
+  cov[3] = 0.0
+  chol = np.asarray(ge.cholesky_3x3(jnp.asarray(cov)), np.float64)
+  assert np.all(np.isfinite(chol)) and np.all(np.triu(chol, 1) == 0)
+  rebuilt = chol @ np.swapaxes(chol, -1, -2)
+  tol = 1e-4 * np.abs(cov).max(axis=(1, 2))[:, None, None] + 1e-12
+  assert np.all(np.abs(rebuilt - cov) <= tol)
+  assert np.all(chol[3] == 0)
+
+
+def test_multisample_average_matches_monte_carlo_over_the_gaussian_on_a_smooth_level():
+  # Features varying over 12 cells, Gaussians up to 1.5 cells wide (per-axis std): the
+  # multisample average is the Gaussian average to 0.02 (features of amplitude 1), where the
+  # Gaussian average itself differs from the lookup at the mean by up to ~0.3.
+  n = 24
+  tables, resolutions = _dense_level(n, _smooth(period=12.0, axis=0))
+  rng = np.random.default_rng(5)
+  mean = rng.uniform(0.25, 0.75, size=(12, 3)).astype(np.float32)
+  cov = _random_cov(rng, 12, 1.0)
+  cov *= ((1.5 / n)**2 / np.max(np.linalg.eigvalsh(cov), axis=-1))[:, None, None]
+  mc = _monte_carlo(tables, resolutions, mean, cov)
+  at_mean = np.asarray(ge.grid_lookup(tables, jnp.asarray(mean), resolutions))
+  points = ge.multisample(jnp.asarray(mean), jnp.asarray(cov), 6)
+  ms = np.asarray(ge.grid_lookup(tables, points.reshape(-1, 3), resolutions))
+  ms = ms.reshape(12, 6, 1, 2).mean(1)
+  assert np.abs(mc - at_mean).max() > 0.1  # The blur is visible ...
+  np.testing.assert_allclose(ms, mc, atol=0.02)  # ... and the six points capture it.
+
+
+def test_level_weight_is_the_gaussian_mass_within_one_cell():
+  # w_l = P(|x| < 1/(2 n_l)) for x ~ N(0, tr(Sigma)/3), by Monte Carlo, to 0.005.
+  rng = np.random.default_rng(6)
+  resolutions = (4, 16, 64, 256)
+  cov = _random_cov(rng, 6, 0.02)
+  w = np.asarray(ge.level_weights(jnp.asarray(cov), resolutions))
+  s2 = np.trace(cov, axis1=1, axis2=2) / 3
+  x = rng.normal(size=(1 << 18,))
+  for i in range(len(cov)):
+    for l, n in enumerate(resolutions):
+      mass = np.mean(np.abs(x * np.sqrt(s2[i])) < 0.5 / n)
+      assert abs(w[i, l] - mass) < 0.005
+  assert np.all(np.diff(w, axis=1) < 0)  # Finer levels fade first.
+
+
+def test_encoding_equals_the_monte_carlo_average_where_the_gaussian_is_small_against_cells():
+  # sigma n <= 0.15 (so w_l > 0.9999) and features varying over 3 cells: the encoding, level
+  # weight included, is the Gaussian average to 0.02, where that average differs from the
+  # lookup at the mean by ~0.05 (features of amplitude 1).
+  n = 24
+  tables, resolutions = _dense_level(n, _smooth(period=3.0, axis=0))
+  rng = np.random.default_rng(5)
+  mean = rng.uniform(0.25, 0.75, size=(12, 3)).astype(np.float32)
+  cov = _random_cov(rng, 12, 1.0)
+  cov *= ((0.15 / n)**2 / np.max(np.linalg.eigvalsh(cov), axis=-1))[:, None, None]
+  mc = _monte_carlo(tables, resolutions, mean, cov)
+  at_mean = np.asarray(ge.grid_lookup(tables, jnp.asarray(mean), resolutions))
+  encoded = np.asarray(ge.encode(tables, jnp.asarray(mean), jnp.asarray(cov),
+                                 resolutions)).reshape(mc.shape)
+  assert np.abs(mc - at_mean).max() > 0.04
+  np.testing.assert_allclose(encoded, mc, atol=0.02)
+
+
+def test_fine_levels_fade_like_their_monte_carlo_average_when_the_gaussian_spans_cells():
+  # A random (hashed) level under a Gaussian ~2-4 cells wide: its Gaussian average is small.
+  # The encoding is too: its RMS over many Gaussians is within a factor 2 of the Monte Carlo
+  # average's, while the plain lookup's is ~4x larger.
+  rng = np.random.default_rng(8)
+  resolutions = (64,)
+  tables = _random_tables(rng, resolutions, 2**12, 1)
+  num = 40
+  mean = rng.uniform(0.2, 0.8, size=(num, 3)).astype(np.float32)
+  sigma = rng.uniform(2, 4, size=num) / 64
+  cov = (sigma[:, None, None]**2 * np.eye(3)).astype(np.float32)
+  rms = lambda a: float(np.sqrt(np.mean(np.square(a))))
+  mc = rms(_monte_carlo(tables, resolutions, mean, cov, num=1 << 13))
+  encoded = rms(ge.encode(tables, jnp.asarray(mean), jnp.asarray(cov), resolutions))
+  plain = rms(ge.grid_lookup(tables, jnp.asarray(mean), resolutions))
+  assert 0.5 * mc < encoded < 2 * mc, (encoded, mc)
+  assert plain > 3 * mc
+
+
+def test_anisotropic_covariance_blurs_along_its_long_axis_only():
+  # Features varying along x, or along y, over 8 cells; a Gaussian 2 cells long in x and 0.05
+  # cell wide in y and z: the x-varying features are averaged away, the y-varying ones kept.
+  n = 24
+  along_x, resolutions = _dense_level(n, _smooth(period=8.0, axis=0))
+  along_y, _ = _dense_level(n, _smooth(period=8.0, axis=1))
+  rng = np.random.default_rng(9)
+  mean = jnp.asarray(rng.uniform(0.3, 0.7, size=(16, 3)).astype(np.float32))
+  cov = jnp.asarray(np.diag([(2.0 / n)**2, (0.05 / n)**2, (0.05 / n)**2]).astype(np.float32))
+  cov = jnp.broadcast_to(cov, (16, 3, 3))
+  change = lambda t: np.abs(np.asarray(
+      ge.encode(t, mean, cov, resolutions) / ge.level_weights(cov, resolutions)
+      - ge.grid_lookup(t, mean, resolutions).reshape(16, -1))).max()
+  assert change(along_x) > 0.3
+  assert change(along_y) < 0.02
+
+
+def test_gradients_are_finite_for_zero_singular_and_wide_covariances():
+  rng = np.random.default_rng(10)
+  resolutions = ge.level_resolutions(3, 4, 32)
+  tables = _random_tables(rng, resolutions, 2**10, 2)
+  mean = jnp.asarray(rng.uniform(size=(4, 3)).astype(np.float32))
+  cov = np.stack([np.zeros((3, 3)), np.outer([1, 2, 3], [1, 2, 3]) * 1e-4,
+                  np.diag([1e-2, 0, 0]), np.eye(3) * 10.0]).astype(np.float32)
+  loss = lambda t, m, c: jnp.sum(ge.encode(t, m, c, resolutions) ** 2)
+  grads = jax.grad(loss, argnums=(0, 1, 2))(tables, mean, jnp.asarray(cov))
+  for g in jax.tree_util.tree_leaves(grads):
+    assert np.all(np.isfinite(np.asarray(g)))
+  assert all(np.abs(np.asarray(g)).sum() > 0 for g in grads[0])
+
+
+def test_frustum_box_holds_every_sample_between_near_and_far():
+  rng = np.random.default_rng(11)
+  origins = rng.normal(size=(200, 3)) * 4
+  directions = rng.normal(size=(200, 3))
+  box = ge.frustum_box(origins, directions, 2.0, 6.0)
+  t = rng.uniform(2.0, 6.0, size=(200, 1))
+  points = origins + t * directions
+  assert np.all(points >= box[0]) and np.all(points <= box[1])
+
+
+# --- The grid-encoded model ----------------------------------------------------------------
+
+_GRID_BINDINGS = """
+  PropMLP.encoding = 'grid'
+  PropMLP.net_depth = 1
+  PropMLP.net_width = 16
+  PropMLP.grid_num_levels = 3
+  PropMLP.grid_max_resolution = 32
+  PropMLP.grid_log2_table_size = 12
+  PropMLP.grid_multisamples = 1
+  NerfMLP.encoding = 'grid'
+  NerfMLP.net_depth = 1
+  NerfMLP.net_width = 16
+  NerfMLP.bottleneck_width = 16
+  NerfMLP.net_width_viewdirs = 16
+  NerfMLP.grid_num_levels = 4
+  NerfMLP.grid_max_resolution = 64
+  NerfMLP.grid_log2_table_size = 12
+"""
+
+
+def _rays(n, seed=0):
+  rng = np.random.default_rng(seed)
+  d = rng.normal(size=(n, 3)).astype(np.float32) * 0.3
+  d[:, 2] = -1
+  return camera_utils.Rays(
+      origins=np.tile(np.array([[0, 0, 4.0]], np.float32), (n, 1)), directions=d,
+      viewdirs=d / np.linalg.norm(d, axis=-1, keepdims=True),
+      radii=np.full((n, 1), 1e-2, np.float32), near=np.full((n, 1), 2.0, np.float32),
+      far=np.full((n, 1), 6.0, np.float32),
+      cam_rotation=np.tile(np.eye(3, dtype=np.float32), (n, 1, 1)))  # Looking down -z.
+
+
+@pytest.fixture
+def grid_mlps():
+  gin.clear_config()
+  gin.parse_config(_GRID_BINDINGS)
+  yield
+  gin.clear_config()
+
+
+def _leaf_paths(tree):
+  return {jax.tree_util.keystr(p): np.shape(x)
+          for p, x in jax.tree_util.tree_flatten_with_path(tree)[0]}
+
+
+@pytest.mark.usefixtures('small_mlps')
+def test_ipe_models_keep_their_parameter_tree_and_plain_adam():
+  model = models.Model(num_prop_samples=8, num_nerf_samples=4, grid_box=((0,) * 3, (1,) * 3))
+  params = model.init(jax.random.PRNGKey(0), None, _rays(3), 1.0)['params']
+  # The tree of the IPE model before grid encodings existed (tests/conftest.py's small MLPs).
+  assert _leaf_paths(params) == {
+      "['NerfMLP']['Dense_0']['bias']": (32,), "['NerfMLP']['Dense_0']['kernel']": (72, 32),
+      "['NerfMLP']['Dense_1']['bias']": (32,), "['NerfMLP']['Dense_1']['kernel']": (32, 32),
+      "['NerfMLP']['Dense_2']['bias']": (1,), "['NerfMLP']['Dense_2']['kernel']": (32, 1),
+      "['NerfMLP']['Dense_3']['bias']": (16,), "['NerfMLP']['Dense_3']['kernel']": (32, 16),
+      "['NerfMLP']['Dense_4']['bias']": (16,), "['NerfMLP']['Dense_4']['kernel']": (43, 16),
+      "['NerfMLP']['Dense_5']['bias']": (3,), "['NerfMLP']['Dense_5']['kernel']": (16, 3),
+      "['PropMLP']['Dense_0']['bias']": (16,), "['PropMLP']['Dense_0']['kernel']": (72, 16),
+      "['PropMLP']['Dense_1']['bias']": (1,), "['PropMLP']['Dense_1']['kernel']": (16, 1)}
+  for config in (configs.Config(), configs.Config(grad_max_norm=0.0)):
+    state = train_utils.create_optimizer(config, params).init(params)
+    plain = optax.adam(train_utils.learning_rate_schedule(config))  # What it was before.
+    if config.grad_max_norm > 0:
+      plain = optax.chain(optax.clip_by_global_norm(config.grad_max_norm), plain)
+    plain = plain.init(params)
+    assert jax.tree_util.tree_structure(state) == jax.tree_util.tree_structure(plain)
+  assert set(jax.tree_util.tree_leaves(train_utils.param_labels(params))) == {'mlp'}
+
+
+@pytest.mark.usefixtures('grid_mlps')
+def test_grid_model_holds_tables_and_a_box_under_grid():
+  box = ((-1.0, -2.0, -3.0), (1.0, 2.0, 3.0))
+  model = models.Model(num_prop_samples=8, num_nerf_samples=4, grid_box=box)
+  rays = _rays(5)
+  params = model.init(jax.random.PRNGKey(0), None, rays, 1.0)['params']
+  for mlp in ('NerfMLP', 'PropMLP'):
+    np.testing.assert_array_equal(params[mlp]['grid']['box'], np.array(box, np.float32))
+  sizes = ge.level_table_sizes(ge.level_resolutions(4, 16, 64), 2**12)
+  assert {k: v.shape for k, v in params['NerfMLP']['grid'].items()} == dict(
+      box=(2, 3), **{f'level_{l}': (size, 2) for l, size in enumerate(sizes)})
+  assert params['NerfMLP']['Dense_0']['kernel'].shape[0] == 4 * 2
+  labels = train_utils.param_labels(params)
+  assert labels['NerfMLP']['grid'] == dict(box='frozen', **{f'level_{l}': 'grid' for l in range(4)})
+  assert labels['NerfMLP']['Dense_0']['kernel'] == 'mlp'
+  out = model.apply({'params': params}, jax.random.PRNGKey(1), rays, 0.5)[-1]
+  assert np.all(np.isfinite(np.asarray(out['rgb'])))
+  with pytest.raises(errors.FilteredNerfError, match='grid_box'):
+    models.Model(num_prop_samples=8, num_nerf_samples=4).init(jax.random.PRNGKey(0), None,
+                                                               rays, 1.0)
+
+
+def test_grid_model_trains_with_its_own_table_learning_rate_and_a_fixed_box(blender_scene):
+  bindings = [f"Config.data_dir = '{blender_scene}'"] + _GRID_BINDINGS.split('\n')
+  bindings = [b for b in bindings if b.strip()]
+
+  def first_step(multiplier):
+    config = configs.load_config(['configs/debug.gin'],
+                                 bindings + [f'Config.grid_lr_multiplier = {multiplier}',
+                                             'Config.lr_warmup_steps = 0'])
+    split = datasets.load_split(blender_scene, 'train')
+    mesh = train_utils.make_mesh()
+    model = train_utils.construct_model(config, split)
+    state = train_utils.create_train_state(model, config, mesh)
+    before = jax.device_get(state.params)
+    step = train_utils.make_train_step(model, config, mesh)
+    batcher = train_utils.RayBatcher(split, config.batch_size, 0, mesh)
+    for i in range(2):  # The schedule starts at 0: the second step is the first move.
+      state, stats = step(state, batcher(i))
+      assert bool(stats['finite'])
+    after = jax.device_get(state.params)
+    return jax.tree_util.tree_map(lambda a, b: np.abs(a - b).max(), after, before)
+
+  one, ten = first_step(1.0), first_step(10.0)
+  for mlp in ('NerfMLP', 'PropMLP'):
+    assert one[mlp]['grid']['box'] == 0 and ten[mlp]['grid']['box'] == 0
+    # Adam's moments do not depend on the learning rate: its first move scales with it.
+    np.testing.assert_allclose(ten[mlp]['grid']['level_0'], 10 * one[mlp]['grid']['level_0'],
+                               rtol=1e-3)
+    np.testing.assert_allclose(ten[mlp]['Dense_0']['kernel'], one[mlp]['Dense_0']['kernel'],
+                               rtol=1e-5)
+    assert one[mlp]['grid']['level_0'] > 0
+
+
+def test_a_trained_grid_model_keeps_its_box_whatever_split_builds_it(blender_scene):
+  config = configs.load_config(['configs/debug.gin'], [f"Config.data_dir = '{blender_scene}'"]
+                               + [b for b in _GRID_BINDINGS.split('\n') if b.strip()])
+  train = train_utils.construct_model(config, datasets.load_split(blender_scene, 'train'))
+  test = train_utils.construct_model(config, datasets.load_split(blender_scene, 'test'))
+  assert train.grid_box != test.grid_box  # Each split's frustums ...
+  rays = _rays(6)
+  params = train.init(jax.random.PRNGKey(0), None, rays, 1.0)['params']
+  a = train.apply({'params': params}, None, rays, 1.0)[-1]['rgb']
+  b = test.apply({'params': params}, None, rays, 1.0)[-1]['rgb']
+  np.testing.assert_array_equal(np.asarray(a), np.asarray(b))  # ... but the trained box rules.
+
+
+@pytest.mark.usefixtures('grid_mlps')
+def test_filter_conditioning_reaches_the_grid_decoders_and_the_lens_blurs():
+  lens = filters.LensFilter().with_scene(2.0, 6.0, 1.0)
+  box = ((-6.0,) * 3, (6.0,) * 3)
+  plain = models.Model(num_prop_samples=8, num_nerf_samples=4, grid_box=box)
+  model = plain.clone(filters=(lens,))
+  rays = _rays(16)
+  p_plain = plain.init(jax.random.PRNGKey(0), None, rays, 1.0)['params']
+  params = model.init(jax.random.PRNGKey(0), None, lens.identity_params(rays), 1.0)['params']
+  for mlp in ('NerfMLP', 'PropMLP'):  # As for IPE MLPs (tests/test_filters.py).
+    assert 'conditioning_0' not in p_plain[mlp]
+    assert params[mlp]['conditioning_0']['kernel'].shape[0] == lens.num_features
+    assert params[mlp]['Dense_0']['kernel'].shape == p_plain[mlp]['Dense_0']['kernel'].shape
+  # Tables of visible magnitude, so that blurring them changes the render.
+  params = jax.tree_util.tree_map_with_path(
+      lambda p, x: x * 1e4 if 'level_' in jax.tree_util.keystr(p) else x, params)
+  render = train_utils.make_render_fn(model, params)
+  with_lens = lambda a: rays.replace(lens=np.broadcast_to(np.float32([3.0, a]), (16, 2)))
+  sharp, blurred = render(with_lens(0.0))['rgb'], render(with_lens(0.3))['rgb']
+  assert np.abs(np.asarray(blurred) - np.asarray(sharp)).max() > 1e-3
+
+
+@pytest.mark.parametrize('config_file', ['configs/cpu_grid.gin', 'configs/dof_grid.gin',
+                                         'configs/motion_grid.gin'])
+def test_grid_configs_build_grid_models(config_file, blender_scene):
+  config = configs.load_config([config_file], [f"Config.data_dir = '{blender_scene}'"])
+  model = train_utils.construct_model(config, datasets.load_split(blender_scene, 'train'))
+  assert models.NerfMLP().encoding == 'grid' and models.PropMLP().encoding == 'grid'
+  assert model.grid_box is not None
+  assert config.grid_lr_multiplier > 0
+  gin.clear_config()
