@@ -152,3 +152,16 @@ def small_mlps():
   """)
   yield
   gin.clear_config()
+
+
+def synthetic_rays(n: int, seed: int = 0) -> camera_utils.Rays:
+  """n random rays from (0, 0, 4) looking down -z (camera axes = world axes), depth 2 to 6."""
+  rng = np.random.default_rng(seed)
+  d = rng.normal(size=(n, 3)).astype(np.float32) * 0.3
+  d[:, 2] = -1
+  return camera_utils.Rays(
+      origins=np.tile(np.array([[0, 0, 4.0]], np.float32), (n, 1)), directions=d,
+      viewdirs=d / np.linalg.norm(d, axis=-1, keepdims=True),
+      radii=np.full((n, 1), 1e-2, np.float32), near=np.full((n, 1), 2.0, np.float32),
+      far=np.full((n, 1), 6.0, np.float32),
+      cam_rotation=np.tile(np.eye(3, dtype=np.float32), (n, 1, 1)))

@@ -11,12 +11,12 @@ import numpy as np
 import optax
 import pytest
 
-from internal import camera_utils
 from internal import configs
 from internal import datasets
 from internal import errors
 from internal import filters
 from internal import grid_encoding as ge
+from conftest import synthetic_rays
 from internal import models
 from internal import train_utils
 
@@ -274,18 +274,6 @@ _GRID_BINDINGS = """
 """
 
 
-def _rays(n, seed=0):
-  rng = np.random.default_rng(seed)
-  d = rng.normal(size=(n, 3)).astype(np.float32) * 0.3
-  d[:, 2] = -1
-  return camera_utils.Rays(
-      origins=np.tile(np.array([[0, 0, 4.0]], np.float32), (n, 1)), directions=d,
-      viewdirs=d / np.linalg.norm(d, axis=-1, keepdims=True),
-      radii=np.full((n, 1), 1e-2, np.float32), near=np.full((n, 1), 2.0, np.float32),
-      far=np.full((n, 1), 6.0, np.float32),
-      cam_rotation=np.tile(np.eye(3, dtype=np.float32), (n, 1, 1)))  # Looking down -z.
-
-
 @pytest.fixture
 def grid_mlps():
   gin.clear_config()
@@ -302,7 +290,7 @@ def _leaf_paths(tree):
 @pytest.mark.usefixtures('small_mlps')
 def test_ipe_models_keep_their_parameter_tree_and_plain_adam():
   model = models.Model(num_prop_samples=8, num_nerf_samples=4, grid_box=((0,) * 3, (1,) * 3))
-  params = model.init(jax.random.PRNGKey(0), None, _rays(3), 1.0)['params']
+  params = model.init(jax.random.PRNGKey(0), None, synthetic_rays(3), 1.0)['params']
   # The tree of the IPE model before grid encodings existed (tests/conftest.py's small MLPs).
   assert _leaf_paths(params) == {
       "['NerfMLP']['Dense_0']['bias']": (32,), "['NerfMLP']['Dense_0']['kernel']": (72, 32),
@@ -327,7 +315,7 @@ def test_ipe_models_keep_their_parameter_tree_and_plain_adam():
 def test_grid_model_holds_tables_and_a_box_under_grid():
   box = ((-1.0, -2.0, -3.0), (1.0, 2.0, 3.0))
   model = models.Model(num_prop_samples=8, num_nerf_samples=4, grid_box=box)
-  rays = _rays(5)
+  rays = synthetic_rays(5)
   params = model.init(jax.random.PRNGKey(0), None, rays, 1.0)['params']
   for mlp in ('NerfMLP', 'PropMLP'):
     np.testing.assert_array_equal(params[mlp]['grid']['box'], np.array(box, np.float32))
@@ -383,7 +371,7 @@ def test_a_trained_grid_model_keeps_its_box_whatever_split_builds_it(blender_sce
   train = train_utils.construct_model(config, datasets.load_split(blender_scene, 'train'))
   test = train_utils.construct_model(config, datasets.load_split(blender_scene, 'test'))
   assert train.grid_box != test.grid_box  # Each split's frustums ...
-  rays = _rays(6)
+  rays = synthetic_rays(6)
   params = train.init(jax.random.PRNGKey(0), None, rays, 1.0)['params']
   a = train.apply({'params': params}, None, rays, 1.0)[-1]['rgb']
   b = test.apply({'params': params}, None, rays, 1.0)[-1]['rgb']
@@ -396,7 +384,7 @@ def test_filter_conditioning_reaches_the_grid_decoders_and_the_lens_blurs():
   box = ((-6.0,) * 3, (6.0,) * 3)
   plain = models.Model(num_prop_samples=8, num_nerf_samples=4, grid_box=box)
   model = plain.clone(filters=(lens,))
-  rays = _rays(16)
+  rays = synthetic_rays(16)
   p_plain = plain.init(jax.random.PRNGKey(0), None, rays, 1.0)['params']
   params = model.init(jax.random.PRNGKey(0), None, lens.identity_params(rays), 1.0)['params']
   for mlp in ('NerfMLP', 'PropMLP'):  # As for IPE MLPs (tests/test_filters.py).

@@ -5,19 +5,8 @@ import jax
 import numpy as np
 import pytest
 
-from internal import camera_utils
+from conftest import synthetic_rays
 from internal import models
-
-
-def _rays(n, seed=0):
-  rng = np.random.default_rng(seed)
-  d = rng.normal(size=(n, 3)).astype(np.float32) * 0.3
-  d[:, 2] = -1
-  return camera_utils.Rays(
-      origins=np.tile(np.array([[0, 0, 4.0]], np.float32), (n, 1)), directions=d,
-      viewdirs=d / np.linalg.norm(d, axis=-1, keepdims=True),
-      radii=np.full((n, 1), 1e-2, np.float32), near=np.full((n, 1), 2.0, np.float32),
-      far=np.full((n, 1), 6.0, np.float32))
 
 
 pytestmark = pytest.mark.usefixtures('small_mlps')
@@ -27,7 +16,7 @@ pytestmark = pytest.mark.usefixtures('small_mlps')
 def test_outputs_have_the_documented_shapes_and_ranges(contract_scene, ray_warp):
   model = models.Model(num_prop_samples=12, num_nerf_samples=6, num_levels=3,
                        contract_scene=contract_scene, ray_warp=ray_warp)
-  rays = _rays(10)
+  rays = synthetic_rays(10)
   params = model.init(jax.random.PRNGKey(0), None, rays, 1.0)
   out = model.apply(params, jax.random.PRNGKey(1), rays, 0.5)
   assert len(out) == 3
@@ -42,7 +31,7 @@ def test_outputs_have_the_documented_shapes_and_ranges(contract_scene, ray_warp)
 
 def test_rendering_without_rng_is_deterministic_and_jitter_changes_samples():
   model = models.Model(num_prop_samples=8, num_nerf_samples=4)
-  rays = _rays(5)
+  rays = synthetic_rays(5)
   params = model.init(jax.random.PRNGKey(0), None, rays, 1.0)
   a = model.apply(params, None, rays, 1.0)[-1]['rgb']
   b = model.apply(params, None, rays, 1.0)[-1]['rgb']
@@ -54,7 +43,7 @@ def test_rendering_without_rng_is_deterministic_and_jitter_changes_samples():
 
 def test_chunked_rendering_equals_one_call():
   model = models.Model(num_prop_samples=8, num_nerf_samples=4)
-  rays = _rays(6 * 7)
+  rays = synthetic_rays(6 * 7)
   params = model.init(jax.random.PRNGKey(0), None, rays, 1.0)
   render_fn = jax.jit(lambda r: model.apply(params, None, r, 1.0)[-1])
   whole = render_fn(rays)
@@ -67,7 +56,7 @@ def test_chunked_rendering_equals_one_call():
 def test_gin_bindings_reach_the_mlps():
   gin.parse_config('NerfMLP.net_width = 24')
   model = models.Model(num_prop_samples=4, num_nerf_samples=4)
-  params = model.init(jax.random.PRNGKey(0), None, _rays(2), 1.0)['params']
+  params = model.init(jax.random.PRNGKey(0), None, synthetic_rays(2), 1.0)['params']
   assert params['NerfMLP']['Dense_0']['kernel'].shape[-1] == 24
   assert params['PropMLP']['Dense_0']['kernel'].shape[-1] == 16
 
