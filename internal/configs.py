@@ -41,6 +41,11 @@ class Config:
     data_loss: 'mse' (plain L2) or 'filtered_mle' (the filtered maximum-likelihood loss of
       DESIGN.md section 2, in linear RGB: what filtered models train with).
     data_loss_space: 'srgb' or 'linear': where the 'mse' loss is taken.
+    all_sharp_fraction: fraction of training rays on which every filter of the model takes its
+      identity parameters at once, on top of each filter's own `sharp_fraction`. With several
+      filters their own sharp draws are independent and rarely coincide (configs/dof_motion.gin
+      without it: 0.5 x 0.29, 14% of rays fully sharp); this raises that share and leaves the
+      mix of the other rays as the priors draw it. 0 traces nothing.
     interlevel_loss_mult, distortion_loss_mult: weights of the proposal and distortion losses.
     seed: seeds parameter init, ray batches and jitter (the same seed repeats a run exactly).
     print_every: steps between metrics lines (progress bar, metrics.jsonl).
@@ -69,6 +74,7 @@ class Config:
   grid_lr_multiplier: float = 1.0
   data_loss: str = 'mse'
   data_loss_space: str = 'srgb'
+  all_sharp_fraction: float = 0.0
   interlevel_loss_mult: float = 1.0
   distortion_loss_mult: float = 0.01
   seed: int = 0
@@ -126,5 +132,7 @@ def _validate(config: Config) -> None:
     fail('data_loss', f'{config.data_loss!r} is not "mse" or "filtered_mle"')
   if config.data_loss_space not in ('srgb', 'linear'):
     fail('data_loss_space', f'{config.data_loss_space!r} is not "srgb" or "linear"')
+  if not 0 <= config.all_sharp_fraction < 1:
+    fail('all_sharp_fraction', f'must be in [0, 1), got {config.all_sharp_fraction}')
   if len(config.background) != 3:
     fail('background', f'needs 3 values, got {config.background!r}')

@@ -175,9 +175,8 @@ class MotionFilter(_SceneBoundFilter):
   def covariance(self, rays: Rays, t_mean: jax.Array, t_var: jax.Array,
                  means: jax.Array) -> jax.Array:
     del t_mean, t_var
-    p_cam = se3_blur.world_to_camera_points(means, rays.cam_rotation, rays.origins)
-    twist_cov = se3_blur.constant_velocity_twist_covariance(rays.motion)
-    return se3_blur.motion_covariance(p_cam, rays.cam_rotation, twist_cov)
+    return se3_blur.constant_velocity_motion_covariance(
+        means, rays.cam_rotation, rays.origins, rays.motion)
 
   def features(self, rays: Rays) -> jax.Array:
     # xi and -xi blur alike (s is symmetric): encode the twist's outer product, which is blind

@@ -39,11 +39,27 @@ two approximations of E_{x ~ N(mu, Sigma)}[f_l(x)] combined:
 Zero covariance gives the plain trilinear lookup at mu (L = 0, w = 1; exactly for K = 1, to
 float rounding of the mean of K equal values otherwise).
 
+`attenuation='residual'` splits the Gaussian instead of applying both parts to all of it:
+Sigma = (Sigma - h I) + h I with h = 1 / sum_i 1/lambda_i = det(Sigma) / e2(Sigma)
+(`harmonic_variance`, in [lambda_min / 3, lambda_min], so Sigma - h I stays positive
+semi-definite). The multisamples cover Sigma - h I and the level attenuation only the isotropic
+residual h: E_N(mu, Sigma)[f] = E_{y ~ N(mu, Sigma - h I)} E_{z ~ N(y, h I)}[f(z)], each part
+approximated as above. For a long thin Gaussian (a motion streak: rank one plus the pixel
+cone's small variance) h is the small variance, so fine levels keep the detail across the streak
+that the isotropic attenuation (s2 = tr/3 of the streak) erases in every direction; the
+multisamples alone average along it. Its offsets are the 6 points +-sqrt(3) e_i turned by a fixed
+rotation (`ROTATED_OFFSETS_ROTVEC`) so that every axis sees 6 distinct, evenly spread positions:
+a rank-one Sigma - h I then places its 6 points along the streak (near the midpoints of 6 equal
+bins of the box the exposure sweeps) instead of 2 at the ends and 4 at the centre.
+
 Tested against brute force (tests/test_grid_encoding.py): the multisample average matches the
 Monte Carlo Gaussian average to 0.02 for features varying over 12 cells under Gaussians up to
 1.5 cells wide; the whole encoding matches it to 0.02 where sigma n_l <= 0.15; w_l matches the
 Monte Carlo mass within a cell to 0.005; on a random level under Gaussians 2-4 cells wide, the
-encoding's RMS is within a factor 2 of the Monte Carlo average's.
+encoding's RMS is within a factor 2 of the Monte Carlo average's. The residual split: on a
+level smooth over 12 cells under streaks 4 cells long, 0.1 cell wide, it matches the Monte Carlo
+average to 0.0033 where the isotropic one is off by 0.43; on a random level under streaks 3 cells
+long its RMS error is 0.086 against the isotropic one's 0.141.
 
 Everything broadcasts over leading dimensions; the table is the only learned input.
 """
@@ -55,6 +71,12 @@ import jax.numpy as jnp
 import numpy as np
 
 _HASH_PRIMES = (1, 2654435761, 805459861)
+# Rotation vector (radians) of the residual mode's offsets: found by a numerical search (Nelder-Mead
+# from 300 random starts) for the rotation whose rows' sorted |entries| are closest to
+# (1, 3, 5) / sqrt(35), the spacing of 6 evenly spread symmetric values with unit second moment;
+# tests/test_grid_encoding.py checks the spread it gives.
+ROTATED_OFFSETS_ROTVEC = (1.484, -1.124, 0.481)
+ATTENUATIONS = ('isotropic', 'residual')
 # Relative jitter added to the diagonal before the Cholesky factorisation, in units of the mean
 # variance tr(Sigma)/3: keeps singular covariances (rank-1 streaks) factorisable, and is exactly
 # zero for a zero covariance.
@@ -183,24 +205,69 @@ def unit_offsets(num_points: int = 6) -> np.ndarray:
   raise ValueError(f'num_points must be 1, 4 or 6, got {num_points}')
 
 
-def multisample(mean: jax.Array, cov: jax.Array, num_points: int = 6) -> jax.Array:
-  """Points [..., K, 3] mu + L u_k: for K = 4 or 6 they have the Gaussian's mean and covariance."""
-  if num_points == 1:
-    return mean[..., None, :]
+def rotated_offsets() -> np.ndarray:
+  """The 6 offsets +-sqrt(3) e_i turned by `ROTATED_OFFSETS_ROTVEC` ([6, 3]): still mean 0,
+  second moment I and symmetric, with 6 distinct coordinates on every axis."""
+  rotvec = np.asarray(ROTATED_OFFSETS_ROTVEC, np.float64)
+  angle = np.linalg.norm(rotvec)
+  k = np.array([[0, -rotvec[2], rotvec[1]], [rotvec[2], 0, -rotvec[0]],
+                [-rotvec[1], rotvec[0], 0]]) / angle
+  rotation = np.eye(3) + np.sin(angle) * k + (1 - np.cos(angle)) * k @ k  # Rodrigues.
+  return (unit_offsets(6).astype(np.float64) @ rotation.T).astype(np.float32)
+
+
+def multisample(mean: jax.Array, cov: jax.Array, num_points: int = 6,
+                offsets: np.ndarray | None = None) -> jax.Array:
+  """Points [..., K, 3] mu + L u_k: for K = 4 or 6 they have the Gaussian's mean and covariance.
+
+  `offsets` [K, 3] (mean 0, second moment I) replaces `unit_offsets(num_points)`.
+  """
+  if offsets is None:
+    if num_points == 1:
+      return mean[..., None, :]
+    offsets = unit_offsets(num_points)
   chol = cholesky_3x3(cov)
-  return mean[..., None, :] + jnp.einsum('...ij,kj->...ki', chol, unit_offsets(num_points))
+  return mean[..., None, :] + jnp.einsum('...ij,kj->...ki', chol, offsets)
 
 
-def level_weights(cov: jax.Array, resolutions: Sequence[int]) -> jax.Array:
-  """Attenuation w_l = erf(1 / sqrt(8 s2 n_l^2)), s2 = tr(Sigma)/3, [..., L]; 1 at Sigma = 0."""
-  s2 = jnp.trace(cov, axis1=-2, axis2=-1) / 3
-  arg = 8 * s2[..., None] * jnp.asarray(resolutions, cov.dtype)**2
+def harmonic_variance(cov: jax.Array) -> jax.Array:
+  """h = 1 / sum_i 1/lambda_i = det(Sigma) / e2(Sigma) [...] of symmetric PSD Sigma [..., 3, 3].
+
+  e2 is the sum of the principal 2x2 minors (lambda_1 lambda_2 + lambda_1 lambda_3 +
+  lambda_2 lambda_3). lambda_min / 3 <= h <= lambda_min, so Sigma - h I is positive semi-definite;
+  0 for a singular Sigma. Elementwise closed form (no eigendecomposition), finite gradients:
+  computed on Sigma / (tr(Sigma) / 3), whose determinant and minors neither underflow nor
+  overflow in float32, then scaled back.
+  """
+  scale = jnp.trace(cov, axis1=-2, axis2=-1) / 3
+  a = _safe_div(cov, scale[..., None, None])
+  minors = (a[..., 0, 0] * a[..., 1, 1] - a[..., 0, 1] * a[..., 1, 0]
+            + a[..., 0, 0] * a[..., 2, 2] - a[..., 0, 2] * a[..., 2, 0]
+            + a[..., 1, 1] * a[..., 2, 2] - a[..., 1, 2] * a[..., 2, 1])
+  det = (
+      a[..., 0, 0] * (a[..., 1, 1] * a[..., 2, 2] - a[..., 1, 2] * a[..., 2, 1])
+      - a[..., 0, 1] * (a[..., 1, 0] * a[..., 2, 2] - a[..., 1, 2] * a[..., 2, 0])
+      + a[..., 0, 2] * (a[..., 1, 0] * a[..., 2, 1] - a[..., 1, 1] * a[..., 2, 0]))
+  # Round-off can make det slightly negative.
+  return scale * jnp.maximum(_safe_div(det, minors), 0.0)
+
+
+def level_weights_of_variance(s2: jax.Array, resolutions: Sequence[int]) -> jax.Array:
+  """Attenuation w_l = erf(1 / sqrt(8 s2 n_l^2)) [..., L] of isotropic variances s2 [...];
+  1 at s2 = 0."""
+  arg = 8 * s2[..., None] * jnp.asarray(resolutions, s2.dtype)**2
   positive = arg > 0
   return jnp.where(positive, jax.lax.erf(jax.lax.rsqrt(jnp.where(positive, arg, 1.0))), 1.0)
 
 
+def level_weights(cov: jax.Array, resolutions: Sequence[int]) -> jax.Array:
+  """Attenuation w_l = erf(1 / sqrt(8 s2 n_l^2)), s2 = tr(Sigma)/3, [..., L]; 1 at Sigma = 0."""
+  return level_weights_of_variance(jnp.trace(cov, axis1=-2, axis2=-1) / 3, resolutions)
+
+
 def encode(tables: Sequence[jax.Array], mean: jax.Array, cov: jax.Array,
-           resolutions: Sequence[int], num_points: int = 6) -> jax.Array:
+           resolutions: Sequence[int], num_points: int = 6,
+           attenuation: str = 'isotropic') -> jax.Array:
   """Features of Gaussians pre-filtered by them: w_l * mean_k f_l(mu + L u_k), see the module.
 
   Args:
@@ -208,15 +275,30 @@ def encode(tables: Sequence[jax.Array], mean: jax.Array, cov: jax.Array,
     mean: [N, 3] Gaussian means in the unit cube; cov: [N, 3, 3] their covariances there.
     resolutions: static, per level.
     num_points: multisamples per Gaussian (`unit_offsets`); the cost grows linearly with it.
+    attenuation: 'isotropic' (multisamples and level attenuation both of Sigma) or 'residual'
+      (multisamples of Sigma - h I with the rotated offsets, attenuation of h; num_points 6).
 
   Returns:
     [N, L * F] features, level-major.
   """
-  points = multisample(mean, cov, num_points)                            # [N, K, 3]
+  if attenuation == 'isotropic':
+    points = multisample(mean, cov, num_points)                          # [N, K, 3]
+    weights = level_weights(cov, resolutions)
+  elif attenuation == 'residual':
+    if num_points != 6:
+      raise ValueError(f'attenuation "residual" needs num_points 6, got {num_points}')
+    # The split point is held constant under differentiation: the gradient through h is not
+    # needed (covariances carry no trained parameters) and overflows for nearly singular Sigma.
+    residual = jax.lax.stop_gradient(harmonic_variance(cov))
+    spread = cov - residual[..., None, None] * jnp.eye(3, dtype=cov.dtype)
+    points = multisample(mean, spread, offsets=rotated_offsets())
+    weights = level_weights_of_variance(residual, resolutions)
+  else:
+    raise ValueError(f'attenuation must be one of {ATTENUATIONS}, got {attenuation!r}')
   num, k = points.shape[:2]
   features = grid_lookup(tables, points.reshape(num * k, 3), resolutions)
   features = jnp.mean(features.reshape((num, k) + features.shape[1:]), axis=1)  # [N, L, F]
-  features = level_weights(cov, resolutions)[..., None] * features
+  features = weights[..., None] * features
   return features.reshape(num, -1)
 
 

@@ -52,6 +52,7 @@ class GridEncoding(nn.Module):
   log2_table_size: int = 17
   features_per_level: int = 2
   num_multisamples: int = 6
+  attenuation: str = 'isotropic'
   init_scale: float = 1e-4
 
   @nn.compact
@@ -68,7 +69,7 @@ class GridEncoding(nn.Module):
         self.param('box', lambda _: jnp.asarray(self.box, jnp.float32).reshape(2, 3)))
     unit_means, unit_covs = grid_encoding.normalize_to_box(means, covs, box)
     return grid_encoding.encode(tables, unit_means, unit_covs, resolutions,
-                                self.num_multisamples)
+                                self.num_multisamples, self.attenuation)
 
 
 class MLP(nn.Module):
@@ -81,6 +82,9 @@ class MLP(nn.Module):
   `encoding` picks the Gaussian's encoding, decided when tracing: 'ipe' (`min_deg_point`,
   `max_deg_point`) or 'grid' (`GridEncoding`, under the parameter name 'grid', sized by the
   `grid_*` attributes; `grid_box` is set by the Model). With 'ipe' no grid code is traced.
+  `grid_attenuation` ('isotropic' or 'residual', see internal/grid_encoding.py) is how the grid
+  splits a Gaussian between multisamples and level attenuation; 'residual' keeps the detail
+  across a long thin Gaussian (a motion streak).
   """
   net_depth: int = 8
   net_width: int = 256
@@ -103,6 +107,7 @@ class MLP(nn.Module):
   grid_log2_table_size: int = 17
   grid_features_per_level: int = 2
   grid_multisamples: int = 6
+  grid_attenuation: str = 'isotropic'
   grid_box: tuple | None = None
 
   @nn.compact
@@ -160,12 +165,22 @@ class MLP(nn.Module):
       raise errors.FilteredNerfError(
           'Model.grid_box: not set, and a bounded scene needs it for the grid encoding '
           '(train_utils.construct_model sets it from the training cameras)')
+    name = type(self).__name__
+    if self.grid_attenuation not in grid_encoding.ATTENUATIONS:
+      raise errors.FilteredNerfError(
+          f'{name}.grid_attenuation: {self.grid_attenuation!r} is not one of '
+          f'{grid_encoding.ATTENUATIONS}')
+    if self.grid_attenuation == 'residual' and self.grid_multisamples != 6:
+      raise errors.FilteredNerfError(
+          f'{name}.grid_attenuation: "residual" needs {name}.grid_multisamples = 6, got '
+          f'{self.grid_multisamples}')
     return GridEncoding(
         box=self.grid_box, num_levels=self.grid_num_levels,
         min_resolution=self.grid_min_resolution, max_resolution=self.grid_max_resolution,
         log2_table_size=self.grid_log2_table_size,
         features_per_level=self.grid_features_per_level,
-        num_multisamples=self.grid_multisamples, name='grid')(means, covs)
+        num_multisamples=self.grid_multisamples, attenuation=self.grid_attenuation,
+        name='grid')(means, covs)
 
 
 def _add_per_ray(x: jax.Array, per_ray: jax.Array) -> jax.Array:

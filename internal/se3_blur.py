@@ -340,6 +340,34 @@ def motion_covariance(p_cam: jax.Array, rotation: jax.Array,
   return 0.5 * (cov + jnp.swapaxes(cov, -1, -2))  # Exactly symmetric despite rounding.
 
 
+def constant_velocity_motion_covariance(points_world: jax.Array, rotation: jax.Array,
+                                        centre: jax.Array, xi: jax.Array) -> jax.Array:
+  """`motion_covariance` for a constant-velocity exposure, computed as a rank-one product.
+
+  With S = xi xi^T / 12 the covariance R J(p) S J(p)^T R^T is u u^T / 12 for the world-space
+  velocity u = R J(p) xi = R (omega x p + v) = (R omega) x (X - c) + R v of the point X the pixel
+  sees. Rotating the twist into the world frame once per ray avoids both the camera-frame points
+  and the [..., S, 3, 6] Jacobians: the same result in a few per-sample multiply-adds, which is
+  what keeps the motion filter cheap when it is traced (benchmarks/cost_of_features.py).
+
+  Args:
+    points_world: [..., S, 3] sample means X, world units.
+    rotation: [..., 3, 3] camera-to-world rotations R of T0.
+    centre: [..., 3] camera centres c of T0, world units.
+    xi: [..., 6] twists (omega, v) per exposure, camera frame, rotation first.
+
+  Returns:
+    [..., S, 3, 3] symmetric positive semi-definite (rank one, zero for xi = 0), world units
+    squared.
+  """
+  xi = jnp.asarray(xi)
+  omega_world = jnp.einsum('...ij,...j->...i', rotation, xi[..., :3])
+  v_world = jnp.einsum('...ij,...j->...i', rotation, xi[..., 3:])
+  offsets = jnp.asarray(points_world) - jnp.asarray(centre)[..., None, :]
+  velocity = jnp.cross(omega_world[..., None, :], offsets) + v_world[..., None, :]
+  return _EXPOSURE_TIME_VARIANCE * velocity[..., :, None] * velocity[..., None, :]
+
+
 def move_rays(origins: jax.Array, directions: jax.Array, rotation: jax.Array, xi: jax.Array,
               s: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
   """The same pixels' rays cast from the moved camera T(s) = T0 exp(s xi^) (exact exponential).

@@ -131,12 +131,22 @@ def _all_finite(tree) -> jax.Array:
   return jnp.all(jnp.array([jnp.all(jnp.isfinite(x)) for x in leaves]))
 
 
-def apply_filter_kernels(model: models.Model, rng: jax.Array, rays: camera_utils.Rays
-                         ) -> camera_utils.Rays:
-  """Training rays x∘v: per ray, each filter's parameters from its prior, then a kernel sample."""
+def apply_filter_kernels(model: models.Model, rng: jax.Array, rays: camera_utils.Rays,
+                         all_sharp_fraction: float = 0.0) -> camera_utils.Rays:
+  """Training rays x∘v: per ray, each filter's parameters from its prior, then a kernel sample.
+
+  A fraction `all_sharp_fraction` of the rays (`Config.all_sharp_fraction`) gets every filter's
+  identity parameters instead, whatever the priors drew.
+  """
   key_params, key_perturb = jax.random.split(rng)
   for i, f in enumerate(model.filters):
     rays = f.sample_params(jax.random.fold_in(key_params, i), rays)
+  if model.filters and all_sharp_fraction > 0:
+    key_sharp = jax.random.fold_in(key_params, len(model.filters))
+    sharp = jax.random.uniform(key_sharp, rays.near.shape) < all_sharp_fraction  # [R, 1].
+    for f in model.filters:
+      identity = getattr(f.identity_params(rays), f.field)
+      rays = rays.replace(**{f.field: jnp.where(sharp, identity, getattr(rays, f.field))})
   return filters_lib.perturb_in_order(model.filters, key_perturb, rays)
 
 
@@ -150,7 +160,7 @@ def compute_loss(params, model: models.Model, config: configs.Config, batch: Bat
                  rng: jax.Array, train_frac: jax.Array) -> tuple[jax.Array, dict[str, jax.Array]]:
   """The total training loss and its parts, on the batch's rays moved by the filters' kernels."""
   key_kernel, key_render = jax.random.split(rng)
-  rays = apply_filter_kernels(model, key_kernel, batch.rays)
+  rays = apply_filter_kernels(model, key_kernel, batch.rays, config.all_sharp_fraction)
   renderings = model.apply({'params': params}, key_render, rays, train_frac)
   data = data_loss(config, renderings[-1]['rgb'], batch.rgb)
   interlevel = losses.interlevel_loss(renderings)

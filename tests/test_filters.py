@@ -171,3 +171,33 @@ def test_lens_and_motion_model_has_both_conditionings(lens, motion):
     assert (both[mlp]['conditioning_0']['kernel'].shape[0]
             == lens.num_features + motion.num_features)
     assert 'conditioning_0' not in init(plain, rays)[mlp]
+
+
+def test_all_sharp_fraction_makes_that_share_of_rays_sharp_for_every_filter(lens, motion):
+  """Config.all_sharp_fraction: P(both identity) = f + (1 - f) p_lens p_motion, and the rays it
+  leaves alone keep each prior's own sharp rate (so the blurred mix is unchanged). p_motion is
+  sharp_fraction + (1 - sharp_fraction) / 9: the prior also drops rotation and translation
+  together with probability 1/3 x 1/3."""
+  rays = _rays(20000)
+  model = models.Model(filters=(motion, lens))
+
+  def fully_sharp(fraction):
+    moved = train_utils.apply_filter_kernels(model, jax.random.PRNGKey(3), rays, fraction)
+    lens_sharp = np.asarray(moved.lens[:, 1]) == 0
+    motion_sharp = np.all(np.asarray(moved.motion) == 0, axis=-1)
+    return lens_sharp, motion_sharp
+
+  lens_sharp, motion_sharp = fully_sharp(0.0)
+  p_motion = motion.sharp_fraction + (1 - motion.sharp_fraction) / 9
+  assert abs(np.mean(motion_sharp) - p_motion) < 0.015
+  independent = lens.sharp_fraction * p_motion
+  assert abs(np.mean(lens_sharp & motion_sharp) - independent) < 0.01
+  lens_sharp, motion_sharp = fully_sharp(0.4)
+  assert abs(np.mean(lens_sharp & motion_sharp) - (0.4 + 0.6 * independent)) < 0.015
+  # Among rays with a blurred lens, motion is still sharp at its own prior's rate.
+  assert abs(np.mean(motion_sharp[~lens_sharp]) - p_motion) < 0.02
+
+
+def test_bad_all_sharp_fraction_is_a_user_error(tmp_path):
+  with pytest.raises(Exception, match='Config.all_sharp_fraction'):
+    configs.load_config([], [f"Config.data_dir = '{tmp_path}'", 'Config.all_sharp_fraction = 1.0'])

@@ -333,6 +333,25 @@ def test_grid_model_holds_tables_and_a_box_under_grid():
                                                                rays, 1.0)
 
 
+@pytest.mark.usefixtures('grid_mlps')
+def test_residual_grid_model_renders_and_bad_attenuations_are_user_errors():
+  box = ((-1.0, -2.0, -3.0), (1.0, 2.0, 3.0))
+  rays = synthetic_rays(5)
+  init = lambda: models.Model(num_prop_samples=8, num_nerf_samples=4, grid_box=box).init(
+      jax.random.PRNGKey(0), None, rays, 1.0)['params']
+  gin.parse_config("NerfMLP.grid_attenuation = 'residual'")
+  params = init()  # Same parameters as the isotropic model: only the encoding's reading differs.
+  out = models.Model(num_prop_samples=8, num_nerf_samples=4, grid_box=box).apply(
+      {'params': params}, None, rays, 1.0)[-1]
+  assert np.all(np.isfinite(np.asarray(out['rgb'])))
+  gin.parse_config("NerfMLP.grid_attenuation = 'anisotropic'")
+  with pytest.raises(errors.FilteredNerfError, match='NerfMLP.grid_attenuation'):
+    init()
+  gin.parse_config("NerfMLP.grid_attenuation = 'residual'\nNerfMLP.grid_multisamples = 4")
+  with pytest.raises(errors.FilteredNerfError, match='grid_multisamples = 6'):
+    init()
+
+
 def test_grid_model_trains_with_its_own_table_learning_rate_and_a_fixed_box(blender_scene):
   bindings = [f"Config.data_dir = '{blender_scene}'"] + _GRID_BINDINGS.split('\n')
   bindings = [b for b in bindings if b.strip()]
@@ -401,7 +420,7 @@ def test_filter_conditioning_reaches_the_grid_decoders_and_the_lens_blurs():
 
 
 @pytest.mark.parametrize('config_file', ['configs/cpu_grid.gin', 'configs/dof_grid.gin',
-                                         'configs/motion_grid.gin'])
+                                         'configs/motion_grid.gin', 'configs/dof_motion_grid.gin'])
 def test_grid_configs_build_grid_models(config_file, blender_scene):
   config = configs.load_config([config_file], [f"Config.data_dir = '{blender_scene}'"])
   model = train_utils.construct_model(config, datasets.load_split(blender_scene, 'train'))
@@ -409,3 +428,97 @@ def test_grid_configs_build_grid_models(config_file, blender_scene):
   assert model.grid_box is not None
   assert config.grid_lr_multiplier > 0
   gin.clear_config()
+
+
+def test_harmonic_variance_is_one_over_the_sum_of_inverse_eigenvalues():
+  rng = np.random.default_rng(11)
+  cov = _random_cov(rng, 50, 1.0).astype(np.float64)
+  cov[0] = np.outer([1.0, -2.0, 0.5], [1.0, -2.0, 0.5])  # Singular: h = 0.
+  cov[1] = 0.0
+  h = np.asarray(ge.harmonic_variance(jnp.asarray(cov.astype(np.float32))), np.float64)
+  eig = np.linalg.eigvalsh(cov)
+  want = np.zeros(50)
+  regular = eig.min(axis=1) > 1e-6
+  want[regular] = 1 / np.sum(1 / eig[regular], axis=1)
+  np.testing.assert_allclose(h, want, rtol=2e-3, atol=1e-6)
+  assert np.all(h >= 0) and np.all(h <= eig.min(axis=1) + 1e-5)
+  assert np.all(h[regular] >= eig[regular].min(axis=1) / 3 * (1 - 1e-3))
+  assert h[0] < 1e-5 and h[1] == 0
+
+
+def test_rotated_offsets_keep_the_moments_and_spread_every_axis():
+  u = ge.rotated_offsets().astype(np.float64)
+  np.testing.assert_allclose(u.mean(0), 0, atol=1e-7)
+  np.testing.assert_allclose(u.T @ u / 6, np.eye(3), atol=1e-6)
+  for axis in range(3):
+    values = np.sort(u[:, axis])
+    assert np.diff(values).min() > 0.25  # 6 distinct positions (axis offsets: 3, 4 at 0) ...
+    assert np.abs(values).max() < 1.65   # ... inside the +-sqrt(3) of a uniform's support.
+
+
+def _streaks(rng, num, length_cells, width_cells, n):
+  """Covariances of streaks `length_cells` long (box of that length: variance L^2 / 12) in random
+  directions, `width_cells` wide (per-axis std) across, at resolution n."""
+  d = rng.normal(size=(num, 3))
+  d /= np.linalg.norm(d, axis=1, keepdims=True)
+  along = (length_cells / n)**2 / 12
+  across = (width_cells / n)**2
+  return (along * d[:, :, None] * d[:, None, :] + across * np.eye(3)).astype(np.float32)
+
+
+def test_residual_attenuation_keeps_detail_across_a_streak_that_isotropic_erases():
+  # A random (hashed) level under motion-streak Gaussians 3 cells long and 0.1 cell wide: the
+  # Monte Carlo average keeps much of the level (it only averages along the streak). The
+  # residual split follows it (RMS error well under the isotropic one's, which attenuates the
+  # level in every direction by the streak's mean variance).
+  rng = np.random.default_rng(12)
+  resolutions = (64,)
+  tables = _random_tables(rng, resolutions, 2**12, 1)
+  num = 40
+  mean = jnp.asarray(rng.uniform(0.2, 0.8, size=(num, 3)).astype(np.float32))
+  cov = _streaks(rng, num, 3.0, 0.1, 64)
+  mc = _monte_carlo(tables, resolutions, np.asarray(mean), cov, num=1 << 13).reshape(num, -1)
+  err = {mode: float(np.sqrt(np.mean(np.square(
+      np.asarray(ge.encode(tables, mean, jnp.asarray(cov), resolutions, 6, mode)) - mc))))
+         for mode in ('isotropic', 'residual')}
+  rms_mc = float(np.sqrt(np.mean(np.square(mc))))
+  assert err['residual'] < 0.7 * err['isotropic'], err
+  assert err['residual'] < 0.5 * rms_mc, (err, rms_mc)
+
+
+def test_residual_attenuation_averages_a_smooth_level_along_a_streak_like_monte_carlo():
+  # A level varying over 12 cells along x, under streaks 4 cells long (random directions) and
+  # 0.1 cell wide: the residual split is the Monte Carlo average to 0.02; the isotropic one is
+  # off by far more (it fades the level by the streak's mean variance, though the level is smooth).
+  # Zero covariance gives the plain lookup.
+  n = 24
+  tables, resolutions = _dense_level(n, _smooth(period=12.0, axis=0))
+  rng = np.random.default_rng(13)
+  num = 12
+  mean = rng.uniform(0.25, 0.75, size=(num, 3)).astype(np.float32)
+  cov = _streaks(rng, num, 4.0, 0.1, n)
+  cov[0] = 0.0
+  mc = _monte_carlo(tables, resolutions, mean, cov).reshape(num, -1)
+  encode = lambda mode: np.asarray(ge.encode(tables, jnp.asarray(mean), jnp.asarray(cov),
+                                             resolutions, 6, mode))
+  np.testing.assert_allclose(encode('residual'), mc, atol=0.02)
+  assert np.abs(encode('isotropic') - mc).max() > 0.1
+  plain = np.asarray(ge.grid_lookup(tables, jnp.asarray(mean[:1]), resolutions)).reshape(1, -1)
+  np.testing.assert_allclose(encode('residual')[:1], plain, rtol=3e-7, atol=3e-7)
+
+
+def test_residual_attenuation_has_finite_gradients_and_rejects_bad_settings():
+  rng = np.random.default_rng(14)
+  resolutions = ge.level_resolutions(3, 4, 32)
+  tables = _random_tables(rng, resolutions, 2**10, 2)
+  mean = jnp.asarray(rng.uniform(size=(4, 3)).astype(np.float32))
+  cov = np.stack([np.zeros((3, 3)), np.outer([1, 2, 3], [1, 2, 3]) * 1e-4,
+                  np.diag([1e-2, 0, 0]), np.eye(3) * 10.0]).astype(np.float32)
+  loss = lambda t, m, c: jnp.sum(ge.encode(t, m, c, resolutions, 6, 'residual') ** 2)
+  grads = jax.grad(loss, argnums=(0, 1, 2))(tables, mean, jnp.asarray(cov))
+  for g in jax.tree_util.tree_leaves(grads):
+    assert np.all(np.isfinite(np.asarray(g)))
+  with pytest.raises(ValueError, match='num_points 6'):
+    ge.encode(tables, mean, jnp.asarray(cov), resolutions, 4, 'residual')
+  with pytest.raises(ValueError, match='attenuation'):
+    ge.encode(tables, mean, jnp.asarray(cov), resolutions, 6, 'anisotropic')

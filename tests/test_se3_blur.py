@@ -39,6 +39,7 @@ _point_jacobian = jax.jit(se3_blur.point_jacobian)
 _world_to_camera_points = jax.jit(se3_blur.world_to_camera_points)
 _twist_cov = jax.jit(se3_blur.constant_velocity_twist_covariance)
 _motion_covariance = jax.jit(se3_blur.motion_covariance)
+_constant_velocity_cov = jax.jit(se3_blur.constant_velocity_motion_covariance)
 _move_rays = jax.jit(se3_blur.move_rays)
 _encode_motion = jax.jit(se3_blur.encode_motion,
                          static_argnames=('rotation_scale', 'translation_scale'))
@@ -260,6 +261,27 @@ def test_motion_covariance_matches_monte_carlo_over_exact_exponentials():
   assert np.all(errors[angles <= 0.3] < 0.02), errors
   assert np.all(np.diff(errors) > 0), errors  # Grows with the angle.
   assert errors[angles == 1.0][0] < 0.1 < errors[angles == 1.5][0], errors  # Useful up to ~1.35.
+
+
+def test_rank_one_motion_covariance_equals_the_general_form():
+  """The filter's rank-one path u u^T / 12 against R J(p) (xi xi^T / 12) J(p)^T R^T, per ray.
+
+  Three rays (different poses and twists, one of them zero) with five samples each, in float64.
+  """
+  rng = np.random.default_rng(15)
+  centres = rng.normal(size=(3, 3))
+  points = centres[:, None, :] + rng.normal(size=(3, 5, 3)) * 3
+  xi = _random_twists(rng, np.array([0.0, 0.2, 1.0]))
+  xi[0] = 0.0
+  with jax.enable_x64(True):
+    rotations = np.asarray(_so3_exp(rng.normal(size=(3, 3))))  # Orthonormal to float64.
+    general = np.asarray(_motion_covariance(
+        _world_to_camera_points(points, rotations, centres), rotations, _twist_cov(xi)))
+    rank_one = np.asarray(_constant_velocity_cov(points, rotations, centres, xi))
+  assert rank_one.shape == (3, 5, 3, 3)
+  assert np.all(rank_one[0] == 0)
+  np.testing.assert_allclose(rank_one, general, rtol=1e-10, atol=1e-12)
+  assert np.abs(general[1:]).max() > 1e-3  # Non-trivial.
 
 
 def test_zero_twist_gives_zero_covariance_and_unmoved_rays():

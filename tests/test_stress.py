@@ -23,6 +23,7 @@ import numpy as np
 import pytest
 
 from internal import coord
+from internal import grid_encoding
 from internal import ipe_filters
 from internal import losses
 from internal import render
@@ -327,11 +328,13 @@ def _motion(omega0, origin, points, xi, s, xy):
   p_cam = se3_blur.world_to_camera_points(origin + points @ rotation.T, rotation, origin)
   cov = se3_blur.motion_covariance(p_cam, rotation,
                                    se3_blur.constant_velocity_twist_covariance(xi))
+  rank_one = se3_blur.constant_velocity_motion_covariance(origin + points @ rotation.T, rotation,
+                                                          origin, xi)
   direction = rotation @ jnp.concatenate([xy, -jnp.ones(1)])
   moved = se3_blur.move_rays(origin, direction, rotation, xi, s)
   pose = se3_blur.apply_camera_motion(jnp.concatenate([rotation, origin[:, None]], -1), xi, s[0])
   features = se3_blur.encode_motion(xi, rotation_scale=0.06, translation_scale=0.3)
-  return cov, moved, pose, features
+  return cov, rank_one, moved, pose, features
 
 
 _motion_fn = values_and_grads(_motion)
@@ -455,3 +458,44 @@ def _check_losses(inputs):
 
 test_filtered_mle_loss_is_finite, test_filtered_mle_loss_is_finite_stress = sweeps(
     st.tuples(colour_batches(rendered=True), colour_batches(rendered=False)), _check_losses)
+
+
+# ----------------------------------------------------------------------------------------------
+# Grid encoding (grid_encoding.encode, both attenuations): means anywhere (also outside the unit
+# cube), covariances from streaks of 0 or 1e-6 to 1e3 plus isotropic parts of 0 or 1e-12 to 1e6
+# (zero, rank one, rank two, full, and far wider than the cube).
+
+
+_GRID_RESOLUTIONS = (4, 16, 64)
+
+
+@st.composite
+def grid_cases(draw):
+  mean = draw(arrays(signed(1e-6, 1e3), (3,)))
+  streak_a = draw(arrays(signed(1e-6, 1e3), (3,)))
+  streak_b = draw(arrays(signed(1e-6, 1e3), (3,)))
+  iso = draw(magnitudes(1e-12, 1e6))
+  cov = (np.outer(streak_a, streak_a) + np.outer(streak_b, streak_b) + iso * np.eye(3))
+  return mean, cov.astype(np.float32)
+
+
+def _grid(tables, mean, cov):
+  return tuple(grid_encoding.encode(tables, mean[None], cov[None], _GRID_RESOLUTIONS, 6, mode)
+               for mode in grid_encoding.ATTENUATIONS)
+
+
+_grid_fn = values_and_grads(_grid)
+_GRID_TABLES = [jnp.asarray(np.random.default_rng(0).normal(size=(n, 2)).astype(np.float32))
+                for n in grid_encoding.level_table_sizes(_GRID_RESOLUTIONS, 2**10)]
+
+
+def _check_grid(inputs):
+  mean, cov = inputs
+  isotropic, residual = check_finite(_grid_fn, (_GRID_TABLES, mean, cov))
+  bound = max(float(jnp.abs(t).max()) for t in _GRID_TABLES)  # Averages of trilinear lookups.
+  assert np.all(np.abs(np.asarray(residual)) <= bound * (1 + 1e-5))
+  assert np.all(np.abs(np.asarray(isotropic)) <= bound * (1 + 1e-5))
+
+
+test_grid_encoding_is_finite, test_grid_encoding_is_finite_stress = sweeps(
+    grid_cases(), _check_grid)
