@@ -20,6 +20,7 @@ import os
 import matplotlib
 matplotlib.use('Agg')
 import matplotlib.pyplot as plt
+import matplotlib.ticker
 import numpy as np
 
 import render as render_command
@@ -166,6 +167,7 @@ def write_plot(path: str, summary: dict) -> None:
     ax.plot([e['ours']['seconds_per_image']], [e['ours']['psnr']], '*', color=colour,
             markersize=12, label=f'{e["setting"]} ours')
   ax.set_xscale('log')
+  ax.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())  # Unlabelled minor ticks.
   ax.set_xlabel('seconds per image (log)')
   ax.set_ylabel('PSNR vs ground truth (dB)')
   ax.set_title(f'{summary["name"]} ({summary["machine"]})', fontsize=7)
