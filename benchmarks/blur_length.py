@@ -79,7 +79,8 @@ def main() -> None:
           models.render_image(ours_fn, v, chunk)['rgb'],
           models.render_image(mc_fn, v, chunk)['rgb']) for v in views])))
     rows.append({'setting': setting['name'], 'parameters': blur_quality.parameters(setting),
-                 'blur_px': setting.get('blur_px'), 'psnr_vs_mc': dict(zip(SCALES, scores))})
+                 'blur_px': setting.get('blur_px', setting.get('streak_px_median')),
+                 'psnr_vs_mc': dict(zip(SCALES, scores))})
     print(json.dumps(rows[-1]), flush=True)
 
   summary = {'name': args.name, 'configs': args.gin_configs, 'bindings': args.gin_bindings,
