@@ -26,7 +26,7 @@ import render as render_command
 from internal import cli
 from internal import configs
 from internal import datasets
-from internal import image
+from internal import evaluation
 from internal import models
 from internal import train_utils
 
@@ -41,11 +41,6 @@ def scaled(setting: dict, scale: float) -> dict:
   if 'A' in setting:
     out['A'] = scale * setting['A']
   return out
-
-
-def psnr_srgb(a_linear: np.ndarray, b_linear: np.ndarray) -> float:
-  to8 = lambda x: np.round(255 * np.asarray(image.linear_to_srgb(np.clip(x, 0, 1)))) / 255
-  return float(-10 * np.log10(np.mean((to8(a_linear) - to8(b_linear))**2)))
 
 
 def main() -> None:
@@ -75,9 +70,9 @@ def main() -> None:
     for scale in SCALES:
       views = [blur_quality.with_setting(split.rays(i), scaled(setting, scale), split)
                for i in range(args.views)]
-      scores.append(float(np.mean([psnr_srgb(
-          models.render_image(ours_fn, v, chunk)['rgb'],
-          models.render_image(mc_fn, v, chunk)['rgb']) for v in views])))
+      scores.append(float(np.mean([evaluation.image_metrics(
+          np.asarray(models.render_image(ours_fn, v, chunk)['rgb']),
+          np.asarray(models.render_image(mc_fn, v, chunk)['rgb']))['psnr'] for v in views])))
     rows.append({'setting': setting['name'], 'parameters': blur_quality.parameters(setting),
                  'blur_px': setting.get('blur_px', setting.get('streak_px_median')),
                  'psnr_vs_mc': dict(zip(SCALES, scores))})

@@ -64,11 +64,14 @@ long its RMS error is 0.086 against the isotropic one's 0.141.
 Everything broadcasts over leading dimensions; the table is the only learned input.
 """
 
+import functools
 from typing import Sequence
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+
+from internal import se3_blur
 
 _HASH_PRIMES = (1, 2654435761, 805459861)
 # Rotation vector (radians) of the residual mode's offsets: found by a numerical search (Nelder-Mead
@@ -205,15 +208,15 @@ def unit_offsets(num_points: int = 6) -> np.ndarray:
   raise ValueError(f'num_points must be 1, 4 or 6, got {num_points}')
 
 
+@functools.cache
 def rotated_offsets() -> np.ndarray:
   """The 6 offsets +-sqrt(3) e_i turned by `ROTATED_OFFSETS_ROTVEC` ([6, 3]): still mean 0,
-  second moment I and symmetric, with 6 distinct coordinates on every axis."""
-  rotvec = np.asarray(ROTATED_OFFSETS_ROTVEC, np.float64)
-  angle = np.linalg.norm(rotvec)
-  k = np.array([[0, -rotvec[2], rotvec[1]], [rotvec[2], 0, -rotvec[0]],
-                [-rotvec[1], rotvec[0], 0]]) / angle
-  rotation = np.eye(3) + np.sin(angle) * k + (1 - np.cos(angle)) * k @ k  # Rodrigues.
-  return (unit_offsets(6).astype(np.float64) @ rotation.T).astype(np.float32)
+  second moment I and symmetric, with 6 distinct coordinates on every axis. Computed once (a
+  constant of every trace that uses it)."""
+  rotation = np.asarray(se3_blur.so3_exp(np.asarray(ROTATED_OFFSETS_ROTVEC, np.float32)))
+  offsets = unit_offsets(6) @ rotation.T
+  offsets.flags.writeable = False  # Shared by every caller of the cache.
+  return offsets
 
 
 def multisample(mean: jax.Array, cov: jax.Array, num_points: int = 6,
