@@ -213,7 +213,10 @@ def rotated_offsets() -> np.ndarray:
   """The 6 offsets +-sqrt(3) e_i turned by `ROTATED_OFFSETS_ROTVEC` ([6, 3]): still mean 0,
   second moment I and symmetric, with 6 distinct coordinates on every axis. Computed once (a
   constant of every trace that uses it)."""
-  rotation = np.asarray(se3_blur.so3_exp(np.asarray(ROTATED_OFFSETS_ROTVEC, np.float32)))
+  # Evaluated eagerly even when first called while a function is traced (the cache then holds a
+  # concrete array, not a tracer of that trace).
+  with jax.ensure_compile_time_eval():
+    rotation = np.asarray(se3_blur.so3_exp(np.asarray(ROTATED_OFFSETS_ROTVEC, np.float32)))
   offsets = unit_offsets(6) @ rotation.T
   offsets.flags.writeable = False  # Shared by every caller of the cache.
   return offsets

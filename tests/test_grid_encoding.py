@@ -456,6 +456,24 @@ def test_rotated_offsets_keep_the_moments_and_spread_every_axis():
     assert np.abs(values).max() < 1.65   # ... inside the +-sqrt(3) of a uniform's support.
 
 
+
+def test_rotated_offsets_are_concrete_when_first_computed_inside_a_trace():
+  # The cache must hold numbers, not a tracer of whichever jit first asked (a training run's
+  # first call is inside jit; a cached tracer broke that run).
+  ge.rotated_offsets.cache_clear()
+  rng = np.random.default_rng(3)
+  tables = _random_tables(rng, (8,), 2**12, 1)
+  cov = _streaks(rng, 3, 2.0, 0.1, 8)
+  mean = rng.uniform(0.3, 0.7, size=(3, 3)).astype(np.float32)
+  encode = jax.jit(lambda m, c: ge.encode(tables, m, c, (8,), 6, 'residual'))
+  first = np.asarray(encode(mean[:2], cov[:2]))
+  assert isinstance(ge.rotated_offsets(), np.ndarray)
+  again = np.asarray(encode(mean, cov))  # A new shape: traced again, from the cache.
+  eager = np.asarray(ge.encode(tables, jnp.asarray(mean), jnp.asarray(cov), (8,), 6, 'residual'))
+  np.testing.assert_allclose(first, eager[:2], rtol=1e-5, atol=1e-6)
+  np.testing.assert_allclose(again, eager, rtol=1e-5, atol=1e-6)
+
+
 def _streaks(rng, num, length_cells, width_cells, n):
   """Covariances of streaks `length_cells` long (box of that length: variance L^2 / 12) in random
   directions, `width_cells` wide (per-axis std) across, at resolution n."""
