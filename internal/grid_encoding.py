@@ -50,7 +50,10 @@ that the isotropic attenuation (s2 = tr/3 of the streak) erases in every directi
 multisamples alone average along it. Its offsets are the 6 points +-sqrt(3) e_i turned by a fixed
 rotation (`ROTATED_OFFSETS_ROTVEC`) so that every axis sees 6 distinct, evenly spread positions:
 a rank-one Sigma - h I then places its 6 points along the streak (near the midpoints of 6 equal
-bins of the box the exposure sweeps) instead of 2 at the ends and 4 at the centre.
+bins of the box the exposure sweeps) instead of 2 at the ends and 4 at the centre. Levels finer
+than the points' spacing would show 6 copies of their detail along a long streak, so the level
+attenuation also covers the variance each point stands for, tr(Sigma - h I) / 35
+(`SPACING_VARIANCE_FRACTION`): s2 = h + tr(Sigma - h I) / 35.
 
 Tested against brute force (tests/test_grid_encoding.py): the multisample average matches the
 Monte Carlo Gaussian average to 0.02 for features varying over 12 cells under Gaussians up to
@@ -58,8 +61,9 @@ Monte Carlo Gaussian average to 0.02 for features varying over 12 cells under Ga
 Monte Carlo mass within a cell to 0.005; on a random level under Gaussians 2-4 cells wide, the
 encoding's RMS is within a factor 2 of the Monte Carlo average's. The residual split: on a
 level smooth over 12 cells under streaks 4 cells long, 0.1 cell wide, it matches the Monte Carlo
-average to 0.0033 where the isotropic one is off by 0.43; on a random level under streaks 3 cells
-long its RMS error is 0.086 against the isotropic one's 0.141.
+average to 0.02 where the isotropic one is off by more than 0.1; on random levels its RMS error
+is under 0.7 of the isotropic one's (streaks 3 cells long) and, for streaks 12 cells long,
+under 0.9 of the isotropic one's and of the same split's without the spacing term.
 
 Everything broadcasts over leading dimensions; the table is the only learned input.
 """
@@ -80,6 +84,9 @@ _HASH_PRIMES = (1, 2654435761, 805459861)
 # tests/test_grid_encoding.py checks the spread it gives.
 ROTATED_OFFSETS_ROTVEC = (1.484, -1.124, 0.481)
 ATTENUATIONS = ('isotropic', 'residual')
+# The residual mode's level attenuation adds tr(Sigma - h I) / 35: for a rank-one spread of
+# variance r its 6 points are sqrt(12 r / 35) apart, and a box that wide has variance r / 35.
+SPACING_VARIANCE_FRACTION = 1 / 35
 # Relative jitter added to the diagonal before the Cholesky factorisation, in units of the mean
 # variance tr(Sigma)/3: keeps singular covariances (rank-1 streaks) factorisable, and is exactly
 # zero for a zero covariance.
@@ -222,16 +229,12 @@ def rotated_offsets() -> np.ndarray:
   return offsets
 
 
-def multisample(mean: jax.Array, cov: jax.Array, num_points: int = 6,
-                offsets: np.ndarray | None = None) -> jax.Array:
-  """Points [..., K, 3] mu + L u_k: for K = 4 or 6 they have the Gaussian's mean and covariance.
-
-  `offsets` [K, 3] (mean 0, second moment I) replaces `unit_offsets(num_points)`.
-  """
-  if offsets is None:
-    if num_points == 1:
-      return mean[..., None, :]
-    offsets = unit_offsets(num_points)
+def multisample(mean: jax.Array, cov: jax.Array, offsets: np.ndarray) -> jax.Array:
+  """Points [..., K, 3] mu + L u_k for offsets u_k [K, 3] with mean 0 and second moment I
+  (`unit_offsets`, `rotated_offsets`): they have the Gaussian's mean and covariance. A single
+  offset (K = 1, the origin) gives the mean alone, without factorising Sigma."""
+  if len(offsets) == 1:
+    return mean[..., None, :]
   chol = cholesky_3x3(cov)
   return mean[..., None, :] + jnp.einsum('...ij,kj->...ki', chol, offsets)
 
@@ -282,13 +285,14 @@ def encode(tables: Sequence[jax.Array], mean: jax.Array, cov: jax.Array,
     resolutions: static, per level.
     num_points: multisamples per Gaussian (`unit_offsets`); the cost grows linearly with it.
     attenuation: 'isotropic' (multisamples and level attenuation both of Sigma) or 'residual'
-      (multisamples of Sigma - h I with the rotated offsets, attenuation of h; num_points 6).
+      (multisamples of Sigma - h I with the rotated offsets, attenuation of h and of the
+      points' spacing; num_points 6).
 
   Returns:
     [N, L * F] features, level-major.
   """
   if attenuation == 'isotropic':
-    points = multisample(mean, cov, num_points)                          # [N, K, 3]
+    points = multisample(mean, cov, unit_offsets(num_points))            # [N, K, 3]
     weights = level_weights(cov, resolutions)
   elif attenuation == 'residual':
     if num_points != 6:
@@ -297,8 +301,11 @@ def encode(tables: Sequence[jax.Array], mean: jax.Array, cov: jax.Array,
     # needed (covariances carry no trained parameters) and overflows for nearly singular Sigma.
     residual = jax.lax.stop_gradient(harmonic_variance(cov))
     spread = cov - residual[..., None, None] * jnp.eye(3, dtype=cov.dtype)
-    points = multisample(mean, spread, offsets=rotated_offsets())
-    weights = level_weights_of_variance(residual, resolutions)
+    points = multisample(mean, spread, rotated_offsets())
+    # Each of the 6 points stands for a sixth of the spread: levels finer than the points'
+    # spacing along a long streak would show 6 copies of their detail, so they fade too.
+    spacing_variance = jnp.trace(spread, axis1=-2, axis2=-1) * SPACING_VARIANCE_FRACTION
+    weights = level_weights_of_variance(residual + spacing_variance, resolutions)
   else:
     raise ValueError(f'attenuation must be one of {ATTENUATIONS}, got {attenuation!r}')
   num, k = points.shape[:2]

@@ -44,15 +44,17 @@ class GridEncoding(nn.Module):
   'box' [2, 3], the world (or contracted) box [lo, hi] mapped onto the unit cube. The box is
   initialised from `box` and never trained (the optimiser freezes it; gradients are stopped): it
   is saved with the model, so a trained model keeps the box it was trained in.
+
+  Its sizes have no defaults of their own: `MLP`'s `grid_*` attributes hold them.
   """
   box: tuple
-  num_levels: int = 8
-  min_resolution: int = 16
-  max_resolution: int = 128
-  log2_table_size: int = 17
-  features_per_level: int = 2
-  num_multisamples: int = 6
-  attenuation: str = 'isotropic'
+  num_levels: int
+  min_resolution: int
+  max_resolution: int
+  log2_table_size: int
+  features_per_level: int
+  num_multisamples: int
+  attenuation: str
   init_scale: float = 1e-4
 
   @nn.compact

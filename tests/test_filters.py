@@ -122,20 +122,29 @@ def test_zero_twist_adds_no_covariance_and_does_not_move_rays(motion):
 
 
 def test_motion_covariance_of_a_filter_matches_traced_exposures(motion):
-  # The linearised covariance vs the spread of the pixel's point at depth t over the exposure,
-  # traced with the filter's own exact-exponential perturbation.
-  xi = np.float32([0.01, -0.02, 0.015, 0.05, 0.02, -0.03])
+  # The linearised covariance vs the spread of the moved rays across the pixel's chief ray,
+  # traced with the filter's own exact-exponential perturbation: each moved ray is cut by the
+  # plane through the chief ray's point at depth t perpendicular to that ray (what the image
+  # depends on is the moved line, not where along it a sample sits). The twist translates
+  # along the ray as well (mostly its camera-frame z): that part must not appear.
+  xi = np.float32([0.01, -0.02, 0.015, 0.05, 0.02, -0.12])
   rays = _rays(1).replace(motion=xi[None])
   n = 20000
   many = jax.tree_util.tree_map(lambda x: jnp.repeat(x, n, axis=0), rays)
   moved = motion.perturb(jax.random.PRNGKey(3), many)
   t = 4.0
-  points = np.asarray(moved.origins + t * moved.directions, np.float64)
-  chief = np.asarray(rays.origins + t * rays.directions)
-  mean_pt = chief[:, None, :]
-  linear = np.asarray(motion.covariance(rays, None, None, jnp.asarray(mean_pt)))[0, 0]
-  empirical = (points - chief).T @ (points - chief) / n
+  d = np.asarray(rays.viewdirs, np.float64)[0]
+  chief = np.asarray(rays.origins + t * rays.directions, np.float64)[0]
+  o, dm = np.asarray(moved.origins, np.float64), np.asarray(moved.directions, np.float64)
+  tau = ((chief - o) @ d) / (dm @ d)
+  crossings = o + tau[:, None] * dm - chief
+  np.testing.assert_allclose(crossings @ d, 0.0, atol=1e-9)
+  linear = np.asarray(motion.covariance(rays, None, None, jnp.asarray(chief[None, None])))[0, 0]
+  empirical = crossings.T @ crossings / n
   np.testing.assert_allclose(linear, empirical, atol=0.03 * np.abs(empirical).max())
+  np.testing.assert_allclose(linear @ d, 0.0, atol=1e-6 * np.abs(linear).max())
+  along = np.asarray(moved.origins + t * moved.directions, np.float64) - chief
+  assert np.mean(np.square(along @ d)) > 0.5 * np.trace(empirical)  # What is left out.
 
 
 def test_motion_features_are_blind_to_the_twist_sign(motion):

@@ -113,17 +113,18 @@ def test_zero_covariance_gives_exactly_the_plain_lookup():
     np.testing.assert_allclose(np.asarray(encoded), np.asarray(plain), rtol=3e-7, atol=3e-7)
 
 
-@pytest.mark.parametrize('num_points', [4, 6])
-def test_multisamples_have_the_gaussians_mean_and_covariance(num_points):
+@pytest.mark.parametrize('offsets', ['4', '6', 'rotated'])
+def test_multisamples_have_the_gaussians_mean_and_covariance(offsets):
+  offsets = ge.rotated_offsets() if offsets == 'rotated' else ge.unit_offsets(int(offsets))
   rng = np.random.default_rng(3)
   mean = rng.uniform(size=(30, 3)).astype(np.float32)
   cov = _random_cov(rng, 30, 0.1)
   cov[0] = 0.0
   cov[1] = np.outer([1.0, 2.0, -1.0], [1.0, 2.0, -1.0]) * 1e-3  # Rank one: a motion streak.
-  points = np.asarray(ge.multisample(jnp.asarray(mean), jnp.asarray(cov), num_points), np.float64)
+  points = np.asarray(ge.multisample(jnp.asarray(mean), jnp.asarray(cov), offsets), np.float64)
   np.testing.assert_allclose(points.mean(1), mean, atol=1e-6)
   centred = points - points.mean(1, keepdims=True)
-  sample_cov = np.einsum('nki,nkj->nij', centred, centred) / num_points
+  sample_cov = np.einsum('nki,nkj->nij', centred, centred) / len(offsets)
   np.testing.assert_allclose(sample_cov, cov, rtol=1e-4, atol=1e-6 * np.abs(cov).max())
 
 
@@ -153,7 +154,7 @@ def test_multisample_average_matches_monte_carlo_over_the_gaussian_on_a_smooth_l
   cov *= ((1.5 / n)**2 / np.max(np.linalg.eigvalsh(cov), axis=-1))[:, None, None]
   mc = _monte_carlo(tables, resolutions, mean, cov)
   at_mean = np.asarray(ge.grid_lookup(tables, jnp.asarray(mean), resolutions))
-  points = ge.multisample(jnp.asarray(mean), jnp.asarray(cov), 6)
+  points = ge.multisample(jnp.asarray(mean), jnp.asarray(cov), ge.unit_offsets(6))
   ms = np.asarray(ge.grid_lookup(tables, points.reshape(-1, 3), resolutions))
   ms = ms.reshape(12, 6, 1, 2).mean(1)
   assert np.abs(mc - at_mean).max() > 0.1  # The blur is visible ...
@@ -502,6 +503,30 @@ def test_residual_attenuation_keeps_detail_across_a_streak_that_isotropic_erases
   rms_mc = float(np.sqrt(np.mean(np.square(mc))))
   assert err['residual'] < 0.7 * err['isotropic'], err
   assert err['residual'] < 0.5 * rms_mc, (err, rms_mc)
+
+
+def test_residual_attenuation_fades_levels_finer_than_its_points_spacing_on_long_streaks(
+    monkeypatch):
+  # Streaks 12 cells long on a random level: the 6 points are 2 cells apart, and the level read
+  # there alone shows 6 copies of its detail. Fading the level by the points' spacing
+  # (SPACING_VARIANCE_FRACTION) brings the error clearly under that of the same split without
+  # it, and under the isotropic attenuation's.
+  rng = np.random.default_rng(15)
+  resolutions = (64,)
+  tables = _random_tables(rng, resolutions, 2**12, 1)
+  num = 60
+  mean = jnp.asarray(rng.uniform(0.3, 0.7, size=(num, 3)).astype(np.float32))
+  cov = jnp.asarray(_streaks(rng, num, 12.0, 0.1, 64))
+  mc = _monte_carlo(tables, resolutions, np.asarray(mean), np.asarray(cov),
+                    num=1 << 13).reshape(num, -1)
+  rms_error = lambda mode: float(np.sqrt(np.mean(np.square(
+      np.asarray(ge.encode(tables, mean, cov, resolutions, 6, mode)) - mc))))
+  err = {mode: rms_error(mode) for mode in ('isotropic', 'residual')}
+  monkeypatch.setattr(ge, 'SPACING_VARIANCE_FRACTION', 0.0)
+  err['residual_without_spacing'] = rms_error('residual')
+  assert err['residual'] < 0.9 * err['residual_without_spacing'], err
+  assert err['residual'] < 0.9 * err['isotropic'], err
+  assert err['residual'] < 0.7 * float(np.sqrt(np.mean(np.square(mc)))), err
 
 
 def test_residual_attenuation_averages_a_smooth_level_along_a_streak_like_monte_carlo():
