@@ -12,8 +12,10 @@ timed as a row of its own):
   motion           configs/motion.gin, zero twist, every training ray sharp
   lens_and_motion  configs/dof_motion.gin, both at their identity
   filtered_mle     configs/cpu.gin with the filtered MLE loss instead of L2
-Each is timed rendering a test view (one evaluation per pixel) and taking training steps,
-round-robin over the variants (medians over rounds), so machine noise hits all alike; FLOPs come
+Each is timed rendering a test view (one evaluation per pixel; the fastest of
+`RENDER_REPEATS` renders in a row) and taking training steps, in rounds over the variants in a
+new random order each round (medians of per-round ratios), so machine noise and a variant's
+place in the round hit all alike; FLOPs come
 from XLA's cost analysis of the compiled render and step. Parameters are freshly initialised:
 cost does not depend on what was learnt. Then render time against image size and step time
 against batch size for the plain model. Writes benchmarks/results/<name>.{json,md,png}.
@@ -40,6 +42,7 @@ from internal import train_utils
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 RESULTS = os.path.join(REPO, 'benchmarks', 'results')
+RENDER_REPEATS = 3  # Renders per variant and round; the fastest counts.
 L2 = "Config.data_loss = 'mse'"
 VARIANTS = {
     'plain': (['configs/cpu.gin'], [L2]),
@@ -95,15 +98,19 @@ def build(name: str, gin_configs: list[str], bindings: list[str], batch_size: in
       variant.view)
   variant.flops = {'render': flops_of(render_fn, first_chunk),
                    'step': flops_of(step_fn, state, batcher(0))}
-  render_once(variant)  # Compile both before any timing.
+  render_seconds(variant)  # Compile both before any timing.
   step_n(variant, 1)
   return variant
 
 
-def render_once(variant: Variant) -> float:
-  start = time.perf_counter()
-  models.render_image(variant.render_fn, variant.view, variant.config.render_chunk_size)
-  return time.perf_counter() - start
+def render_seconds(variant: Variant, repeats: int = 1) -> float:
+  """The fastest of `repeats` renders of the variant's view: the least disturbed by the machine."""
+  times = []
+  for _ in range(repeats):
+    start = time.perf_counter()
+    models.render_image(variant.render_fn, variant.view, variant.config.render_chunk_size)
+    times.append(time.perf_counter() - start)
+  return min(times)
 
 
 def step_n(variant: Variant, num_steps: int) -> float:
@@ -148,8 +155,8 @@ def scaling(sizes: list[int], batches: list[int], rounds: int) -> dict:
     s = size / width
     base.view = camera_utils.pixel_rays(pose, fx * s, fy * s, cx * s, cy * s, size, size,
                                         float(base.view.near.flat[0]), float(base.view.far.flat[0]))
-    render_once(base)  # Compilation (the chunk shape is fixed, so only the first size).
-    seconds = float(np.median([render_once(base) for _ in range(rounds)]))
+    render_seconds(base)  # Compilation (the chunk shape is fixed, so only the first size).
+    seconds = float(np.median([render_seconds(base) for _ in range(rounds)]))
     render_rows.append({'image_size': size, 'seconds_per_image': seconds,
                         'rays_per_second': size * size / seconds})
   step_rows = []
@@ -176,7 +183,9 @@ def write_table(path: str, summary: dict) -> None:
            f'Plain model: {plain["render_seconds"]:.3f} s per {summary["image_size"]} image, '
            f'{1000 * plain["step_seconds"]:.1f} ms per step (batch {summary["batch_size"]}). '
            f'Overheads are medians of per-round ratios to the plain model over '
-           f'{summary["rounds"]} interleaved rounds.', '',
+           f'{summary["rounds"]} rounds (variants in a new random order each round; a render '
+           f'time is the fastest of {RENDER_REPEATS} in a row). The two variants that compile '
+           f'to the plain render graph (code present, not enabled; the loss) show the noise.', '',
            '| variant | render overhead | step overhead | render FLOPs | step FLOPs |',
            '|---|---:|---:|---:|---:|']
   for name, label in LABELS.items():
@@ -227,9 +236,11 @@ def main() -> None:
   rounds = args.rounds or (5 if args.quick else 15)
   variants = {name: build(name, gin_configs, bindings + args.gin_bindings)
               for name, (gin_configs, bindings) in VARIANTS.items()}
+  order_rng = np.random.default_rng(0)
   for _ in range(rounds):
-    for v in variants.values():
-      v.render_seconds.append(render_once(v))
+    for name in order_rng.permutation(list(variants)):
+      v = variants[name]
+      v.render_seconds.append(render_seconds(v, RENDER_REPEATS))
       v.step_seconds.append(step_n(v, args.steps_per_round))
   features = overheads(variants)
   checked = ('lens_not_enabled', 'lens', 'motion', 'lens_and_motion')
