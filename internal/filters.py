@@ -177,7 +177,7 @@ class MotionFilter(_SceneBoundFilter):
     del t_mean, t_var
     # Across the ray only: the motion along it leaves the pixel's line unchanged.
     return se3_blur.constant_velocity_motion_covariance(
-        means, rays.cam_rotation, rays.origins, rays.motion, rays.directions)
+        means, rays.cam_rotation, rays.origins, rays.motion, rays.viewdirs)
 
   def features(self, rays: Rays) -> jax.Array:
     # xi and -xi blur alike (s is symmetric): encode the twist's outer product, which is blind

@@ -352,7 +352,7 @@ def constant_velocity_motion_covariance(points_world: jax.Array, rotation: jax.A
   what keeps the motion filter cheap when it is traced (benchmarks/cost_of_features.py).
 
   With `ray_directions` (the rays the points lie on), u loses its component along its ray,
-  u - (u . d) d for unit d: that part (from a translation with a component along the ray;
+  u - (u . d) d: that part (from a translation with a component along the ray;
   a rotation about c moves X = c + t d across the ray) slides the point along its own ray, and
   the moved ray is the same line as the ray offset across itself by the rest. A pixel's image
   only depends on the line, so the covariance across the ray is the blur the image sees, while
@@ -364,8 +364,8 @@ def constant_velocity_motion_covariance(points_world: jax.Array, rotation: jax.A
     rotation: [..., 3, 3] camera-to-world rotations R of T0.
     centre: [..., 3] camera centres c of T0, world units.
     xi: [..., 6] twists (omega, v) per exposure, camera frame, rotation first.
-    ray_directions: [..., 3] directions of the points' rays (any length), or None to keep the
-      full velocity (DESIGN.md section 4's covariance).
+    ray_directions: [..., 3] unit directions of the points' rays (`Rays.viewdirs`), or None to
+      keep the full velocity (DESIGN.md section 4's covariance).
 
   Returns:
     [..., S, 3, 3] symmetric positive semi-definite (rank one, zero for xi = 0), world units
@@ -377,8 +377,7 @@ def constant_velocity_motion_covariance(points_world: jax.Array, rotation: jax.A
   offsets = jnp.asarray(points_world) - jnp.asarray(centre)[..., None, :]
   velocity = jnp.cross(omega_world[..., None, :], offsets) + v_world[..., None, :]
   if ray_directions is not None:
-    d = ray_directions / jnp.linalg.norm(ray_directions, axis=-1, keepdims=True)
-    d = d[..., None, :]
+    d = jnp.asarray(ray_directions)[..., None, :]
     velocity = velocity - jnp.sum(velocity * d, axis=-1, keepdims=True) * d
   return _EXPOSURE_TIME_VARIANCE * velocity[..., :, None] * velocity[..., None, :]
 

@@ -230,14 +230,15 @@ def test_anisotropic_covariance_blurs_along_its_long_axis_only():
   assert change(along_y) < 0.02
 
 
-def test_gradients_are_finite_for_zero_singular_and_wide_covariances():
+@pytest.mark.parametrize('attenuation', ge.ATTENUATIONS)
+def test_gradients_are_finite_for_zero_singular_and_wide_covariances(attenuation):
   rng = np.random.default_rng(10)
   resolutions = ge.level_resolutions(3, 4, 32)
   tables = _random_tables(rng, resolutions, 2**10, 2)
   mean = jnp.asarray(rng.uniform(size=(4, 3)).astype(np.float32))
   cov = np.stack([np.zeros((3, 3)), np.outer([1, 2, 3], [1, 2, 3]) * 1e-4,
                   np.diag([1e-2, 0, 0]), np.eye(3) * 10.0]).astype(np.float32)
-  loss = lambda t, m, c: jnp.sum(ge.encode(t, m, c, resolutions) ** 2)
+  loss = lambda t, m, c: jnp.sum(ge.encode(t, m, c, resolutions, 6, attenuation) ** 2)
   grads = jax.grad(loss, argnums=(0, 1, 2))(tables, mean, jnp.asarray(cov))
   for g in jax.tree_util.tree_leaves(grads):
     assert np.all(np.isfinite(np.asarray(g)))
@@ -485,48 +486,44 @@ def _streaks(rng, num, length_cells, width_cells, n):
   return (along * d[:, :, None] * d[:, None, :] + across * np.eye(3)).astype(np.float32)
 
 
-def test_residual_attenuation_keeps_detail_across_a_streak_that_isotropic_erases():
-  # A random (hashed) level under motion-streak Gaussians 3 cells long and 0.1 cell wide: the
-  # Monte Carlo average keeps much of the level (it only averages along the streak). The
-  # residual split follows it (RMS error well under the isotropic one's, which attenuates the
-  # level in every direction by the streak's mean variance).
-  rng = np.random.default_rng(12)
+def _random_level_under_streaks(seed, num, length_cells, mean_range):
+  """A random (hashed) level at resolution 64 under `num` streaks `length_cells` long and
+  0.1 cell wide (means uniform in `mean_range`). Returns a function of an attenuation mode giving
+  the RMS error of `encode` against the Monte Carlo average, and the average's own RMS."""
+  rng = np.random.default_rng(seed)
   resolutions = (64,)
   tables = _random_tables(rng, resolutions, 2**12, 1)
-  num = 40
-  mean = jnp.asarray(rng.uniform(0.2, 0.8, size=(num, 3)).astype(np.float32))
-  cov = _streaks(rng, num, 3.0, 0.1, 64)
+  mean = jnp.asarray(rng.uniform(*mean_range, size=(num, 3)).astype(np.float32))
+  cov = _streaks(rng, num, length_cells, 0.1, 64)
   mc = _monte_carlo(tables, resolutions, np.asarray(mean), cov, num=1 << 13).reshape(num, -1)
-  err = {mode: float(np.sqrt(np.mean(np.square(
+  rms_error = lambda mode: float(np.sqrt(np.mean(np.square(
       np.asarray(ge.encode(tables, mean, jnp.asarray(cov), resolutions, 6, mode)) - mc))))
-         for mode in ('isotropic', 'residual')}
-  rms_mc = float(np.sqrt(np.mean(np.square(mc))))
+  return rms_error, float(np.sqrt(np.mean(np.square(mc))))
+
+
+def test_residual_attenuation_keeps_detail_across_a_streak_that_isotropic_erases():
+  # Streaks 3 cells long: the Monte Carlo average keeps much of the level (it only averages
+  # along the streak). The residual split follows it (RMS error well under the isotropic one's,
+  # which attenuates the level in every direction by the streak's mean variance).
+  rms_error, rms_mc = _random_level_under_streaks(12, 40, 3.0, (0.2, 0.8))
+  err = {mode: rms_error(mode) for mode in ('isotropic', 'residual')}
   assert err['residual'] < 0.7 * err['isotropic'], err
   assert err['residual'] < 0.5 * rms_mc, (err, rms_mc)
 
 
 def test_residual_attenuation_fades_levels_finer_than_its_points_spacing_on_long_streaks(
     monkeypatch):
-  # Streaks 12 cells long on a random level: the 6 points are 2 cells apart, and the level read
-  # there alone shows 6 copies of its detail. Fading the level by the points' spacing
+  # Streaks 12 cells long: the 6 points are 2 cells apart, and the level read there alone
+  # shows 6 copies of its detail. Fading the level by the points' spacing
   # (SPACING_VARIANCE_FRACTION) brings the error clearly under that of the same split without
   # it, and under the isotropic attenuation's.
-  rng = np.random.default_rng(15)
-  resolutions = (64,)
-  tables = _random_tables(rng, resolutions, 2**12, 1)
-  num = 60
-  mean = jnp.asarray(rng.uniform(0.3, 0.7, size=(num, 3)).astype(np.float32))
-  cov = jnp.asarray(_streaks(rng, num, 12.0, 0.1, 64))
-  mc = _monte_carlo(tables, resolutions, np.asarray(mean), np.asarray(cov),
-                    num=1 << 13).reshape(num, -1)
-  rms_error = lambda mode: float(np.sqrt(np.mean(np.square(
-      np.asarray(ge.encode(tables, mean, cov, resolutions, 6, mode)) - mc))))
+  rms_error, rms_mc = _random_level_under_streaks(15, 60, 12.0, (0.3, 0.7))
   err = {mode: rms_error(mode) for mode in ('isotropic', 'residual')}
   monkeypatch.setattr(ge, 'SPACING_VARIANCE_FRACTION', 0.0)
   err['residual_without_spacing'] = rms_error('residual')
   assert err['residual'] < 0.9 * err['residual_without_spacing'], err
   assert err['residual'] < 0.9 * err['isotropic'], err
-  assert err['residual'] < 0.7 * float(np.sqrt(np.mean(np.square(mc)))), err
+  assert err['residual'] < 0.7 * rms_mc, (err, rms_mc)
 
 
 def test_residual_attenuation_averages_a_smooth_level_along_a_streak_like_monte_carlo():
@@ -550,18 +547,10 @@ def test_residual_attenuation_averages_a_smooth_level_along_a_streak_like_monte_
   np.testing.assert_allclose(encode('residual')[:1], plain, rtol=3e-7, atol=3e-7)
 
 
-def test_residual_attenuation_has_finite_gradients_and_rejects_bad_settings():
-  rng = np.random.default_rng(14)
-  resolutions = ge.level_resolutions(3, 4, 32)
-  tables = _random_tables(rng, resolutions, 2**10, 2)
-  mean = jnp.asarray(rng.uniform(size=(4, 3)).astype(np.float32))
-  cov = np.stack([np.zeros((3, 3)), np.outer([1, 2, 3], [1, 2, 3]) * 1e-4,
-                  np.diag([1e-2, 0, 0]), np.eye(3) * 10.0]).astype(np.float32)
-  loss = lambda t, m, c: jnp.sum(ge.encode(t, m, c, resolutions, 6, 'residual') ** 2)
-  grads = jax.grad(loss, argnums=(0, 1, 2))(tables, mean, jnp.asarray(cov))
-  for g in jax.tree_util.tree_leaves(grads):
-    assert np.all(np.isfinite(np.asarray(g)))
+def test_encode_rejects_bad_attenuation_settings():
+  tables = [jnp.zeros((9**3, 1), jnp.float32)]
+  mean, cov = jnp.full((2, 3), 0.5), jnp.zeros((2, 3, 3))
   with pytest.raises(ValueError, match='num_points 6'):
-    ge.encode(tables, mean, jnp.asarray(cov), resolutions, 4, 'residual')
+    ge.encode(tables, mean, cov, (8,), 4, 'residual')
   with pytest.raises(ValueError, match='attenuation'):
-    ge.encode(tables, mean, jnp.asarray(cov), resolutions, 6, 'anisotropic')
+    ge.encode(tables, mean, cov, (8,), 6, 'anisotropic')

@@ -289,7 +289,8 @@ def test_motion_covariance_across_rays_drops_only_the_motion_along_each_ray():
   about the camera centre leaves unchanged for points on rays from that centre (float64)."""
   rng = np.random.default_rng(16)
   centres = rng.normal(size=(3, 3))
-  directions = rng.normal(size=(3, 3)) * np.array([1.0, 2.0, 0.5])  # Not unit length.
+  directions = rng.normal(size=(3, 3))
+  directions /= np.linalg.norm(directions, axis=-1, keepdims=True)
   depths = rng.uniform(1.0, 6.0, size=(3, 5, 1))
   points = centres[:, None, :] + depths * directions[:, None, :]
   xi = _random_twists(rng, np.array([0.3, 0.2, 1.0]))
@@ -302,10 +303,10 @@ def test_motion_covariance_across_rays_drops_only_the_motion_along_each_ray():
                                                       rotation_only))
     rotation_across = np.asarray(_constant_velocity_cov(points, rotations, centres,
                                                         rotation_only, directions))
-  unit = directions / np.linalg.norm(directions, axis=-1, keepdims=True)
-  projector = np.eye(3) - unit[:, None, :, None] * unit[:, None, None, :]     # [3, 1, 3, 3]
+  d = directions
+  projector = np.eye(3) - d[:, None, :, None] * d[:, None, None, :]     # [3, 1, 3, 3]
   np.testing.assert_allclose(across, projector @ full @ projector, rtol=1e-10, atol=1e-14)
-  np.testing.assert_allclose(np.einsum('rsij,rj->rsi', across, unit), 0.0, atol=1e-14)
+  np.testing.assert_allclose(np.einsum('rsij,rj->rsi', across, d), 0.0, atol=1e-14)
   np.testing.assert_allclose(rotation_across, rotation_full, rtol=1e-10, atol=1e-14)
   assert np.abs(full - across).max() > 1e-3  # The translations do move points along the rays.
 
