@@ -3,6 +3,7 @@
 import time
 from typing import Callable, Iterator
 
+import cv2
 import numpy as np
 import tqdm
 
@@ -70,3 +71,32 @@ def time_and_score(
   return {'psnr': float(np.mean([m['psnr'] for m in metrics])),
           'ssim': float(np.mean([m['ssim'] for m in metrics])),
           'seconds_per_image': float(np.median(seconds[1:] or seconds))}
+
+
+def depth_edge_mask(depth: np.ndarray, acc: np.ndarray, radius_px: int,
+                    relative_jump: float, background_depth: float) -> np.ndarray:
+  """Pixels whose blur footprint spans a depth edge: [H, W] bool.
+
+  Args:
+    depth: [H, W] rendered depth of the visible surface (any units).
+    acc: [H, W] rendered opacity; pixels under 0.5 are background, at `background_depth`.
+    radius_px: the footprint, a disk of this radius (pixels) around each pixel.
+    relative_jump: a pixel is on an edge if the depth within its footprint varies by more than
+      this fraction of its own depth (0.12: a jump from 4 to 4.5 units).
+    background_depth: the depth given to background pixels (beyond the scene's far bound).
+  """
+  depth = np.where(np.asarray(acc) >= 0.5, np.asarray(depth), background_depth).astype(np.float32)
+  disk = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * radius_px + 1, 2 * radius_px + 1))
+  spread = cv2.dilate(depth, disk) - cv2.erode(depth, disk)
+  return spread > relative_jump * depth
+
+
+def masked_psnr(rendered_linear: np.ndarray, reference_linear: np.ndarray,
+                mask: np.ndarray) -> float:
+  """PSNR (dB, 8-bit sRGB like `image_metrics`) over the pixels of an [H, W] bool mask; nan if
+  the mask is empty."""
+  if not np.any(mask):
+    return float('nan')
+  a = image.quantize_srgb(rendered_linear)[mask].astype(np.float64) / 255.0
+  b = image.quantize_srgb(reference_linear)[mask].astype(np.float64) / 255.0
+  return float(image.mse_to_psnr(np.mean((a - b) ** 2)))

@@ -1,0 +1,144 @@
+"""Where the one-evaluation blur loses to Monte Carlo: pixels whose blur spans a depth edge.
+
+  python benchmarks/edge_error.py --gin_configs=configs/motion_grid.gin --filter motion \
+      --name motion_grid_edges
+  python benchmarks/edge_error.py --gin_configs=configs/dof_grid.gin --name dof_grid_edges
+
+One evaluation per pixel blurs each sample's Gaussian, density included: where a blurred
+occluder (an object nearer than the focus, or one the camera moves across) covers part of a
+pixel's footprint, the blurred density still adds up to an opaque surface, while averaging rays
+sees past the occluder's edge. This script splits each ground-truth setting's test pixels into
+those whose blur footprint (a disk of the setting's blur_px across) spans a depth edge of the
+sharp render (depth varying by more than `--relative_jump` of itself, background counting as
+far) and the rest, and scores the one-evaluation render and Monte Carlo with `--mc` kernel
+samples per pixel (same model) against the ground truth in each region (PSNR of the pooled
+8-bit sRGB error over `--views` test views). Writes results/<name>.json, .md and .png (first
+view of each setting: ground truth, both renders, their errors, the edge mask).
+"""
+
+import argparse
+import json
+import os
+
+import matplotlib
+matplotlib.use('Agg')
+import matplotlib.pyplot as plt
+import numpy as np
+
+import blur_quality
+import render as render_command
+from internal import cli
+from internal import configs
+from internal import datasets
+from internal import evaluation
+from internal import image
+from internal import models
+from internal import train_utils
+
+ERROR_GAIN = 4.0  # Error images show |render - ground truth| in sRGB times this.
+
+
+def main() -> None:
+  parser = argparse.ArgumentParser(description=__doc__,
+                                   formatter_class=argparse.RawDescriptionHelpFormatter)
+  cli.add_gin_flags(parser)
+  parser.add_argument('--name', required=True)
+  parser.add_argument('--filter', choices=['lens', 'motion', 'both'], default='lens')
+  parser.add_argument('--mc', type=int, default=16, help='Monte Carlo samples per pixel')
+  parser.add_argument('--views', type=int, default=4)
+  parser.add_argument('--relative_jump', type=float, default=0.12,
+                      help='depth variation within the footprint, as a fraction of the depth, '
+                      'that makes a pixel an edge pixel')
+  args = parser.parse_args()
+  config = configs.load_config(args.gin_configs, args.gin_bindings)
+  split = cli.load_split(config, 'test')
+  model, params, step = cli.load_trained_model(config, split)
+  kernels = blur_quality.filter_kernels(model, args.filter)
+  kind = blur_quality.ground_truth_kind(kernels)
+  settings = [s for s in datasets.ground_truth_settings(config.data_dir) if s['kind'] == kind]
+  chunk = config.render_chunk_size
+  num_views = min(args.views, len(split.names))
+  ours_fn = train_utils.make_render_fn(model, params)
+  mc_fn = train_utils.make_monte_carlo_render_fn(model, params, kernels, args.mc, seed=args.mc)
+  base_views = [split.rays(i) for i in range(num_views)]
+  sharp = [models.render_image(ours_fn, v, chunk) for v in base_views]
+
+  rows, panels = [], []
+  for setting in settings:
+    blur_px = setting.get('blur_px', setting.get('streak_px_median'))
+    radius = int(np.ceil(blur_px / 2)) + 1
+    masks = np.stack([evaluation.depth_edge_mask(s['depth'], s['acc'], radius,
+                                                 args.relative_jump, 2 * split.far)
+                      for s in sharp])
+    gt = np.stack(datasets.load_ground_truth(config.data_dir, setting, num_views,
+                                             config.background))
+    views = [blur_quality.with_setting(v, setting, split) for v in base_views]
+    ours = np.stack([models.render_image(ours_fn, v, chunk)['rgb'] for v in views])
+    mc = np.stack([models.render_image(mc_fn, v, chunk)['rgb'] for v in views])
+    regions = {'all': np.ones_like(masks), 'edge': masks, 'smooth': ~masks}
+    row = {'setting': setting['name'], 'parameters': blur_quality.parameters(setting),
+           'blur_px': blur_px, 'footprint_radius_px': radius,
+           'edge_fraction': float(masks.mean())}
+    for region, mask in regions.items():
+      row[region] = {'ours': evaluation.masked_psnr(ours, gt, mask),
+                     f'mc{args.mc}': evaluation.masked_psnr(mc, gt, mask)}
+    rows.append(row)
+    panels.append((setting['name'], gt[0], ours[0], mc[0], masks[0]))
+    print(json.dumps(row), flush=True)
+
+  summary = {'name': args.name, 'configs': args.gin_configs, 'bindings': args.gin_bindings,
+             'step': step, 'filter': args.filter, 'mc': args.mc, 'views': num_views,
+             'relative_jump': args.relative_jump, 'machine': render_command.machine_name(),
+             'settings': rows}
+  stem = os.path.join(blur_quality.RESULTS, args.name)
+  os.makedirs(blur_quality.RESULTS, exist_ok=True)
+  cli.write_text_atomic(stem + '.json', json.dumps(summary, indent=2))
+  write_table(stem + '.md', summary)
+  write_figure(stem + '.png', summary, panels)
+
+
+def write_table(path: str, summary: dict) -> None:
+  mc = f'mc{summary["mc"]}'
+  lines = [f'# {summary["name"]}: one evaluation and Monte Carlo {summary["mc"]} near depth '
+           'edges and away from them', '',
+           f'{" ".join(summary["configs"] + summary["bindings"])}, step '
+           f'{summary["step"]}, {summary["machine"]}. PSNR (dB, 8-bit sRGB) against the ground '
+           f'truth over {summary["views"]} test views. Edge pixels: the sharp render\'s depth '
+           f'varies by more than {summary["relative_jump"]:.0%} within the blur footprint.', '',
+           '| setting | parameters | blur px | edge pixels | all: ours | MC | '
+           'edge: ours | MC | smooth: ours | MC |',
+           '|---|---|---:|---:|---:|---:|---:|---:|---:|---:|']
+  for r in summary['settings']:
+    cells = ' | '.join(f'{r[k]["ours"]:.2f} | {r[k][mc]:.2f}' for k in ('all', 'edge', 'smooth'))
+    lines.append(f'| {r["setting"]} | {r["parameters"]} | {r["blur_px"]:.2f} | '
+                 f'{r["edge_fraction"]:.0%} | {cells} |')
+  cli.write_text_atomic(path, '\n'.join(lines) + '\n')
+  print('\n'.join(lines))
+
+
+def write_figure(path: str, summary: dict, panels: list) -> None:
+  """One row per setting (first test view): ground truth, ours, MC, both errors, edge mask."""
+  titles = ['ground truth', 'one evaluation', f'MC {summary["mc"]}',
+            f'|ours - gt| x{ERROR_GAIN:g}', f'|MC - gt| x{ERROR_GAIN:g}', 'edge pixels']
+  fig, axes = plt.subplots(len(panels), len(titles), figsize=(1.6 * len(titles),
+                                                               1.6 * len(panels)), dpi=120,
+                           squeeze=False)
+  srgb = lambda x: image.quantize_srgb(x).astype(np.float32) / 255.0
+  for row, (name, gt, ours, mc, mask) in zip(axes, panels):
+    err = lambda x: np.clip(ERROR_GAIN * np.abs(srgb(x) - srgb(gt)).mean(-1), 0, 1)
+    for ax, picture in zip(row, [srgb(gt), srgb(ours), srgb(mc), err(ours), err(mc), mask]):
+      ax.imshow(picture, cmap='gray' if picture.ndim == 2 else None, vmin=0, vmax=1,
+                interpolation='nearest')
+      ax.set_xticks([])
+      ax.set_yticks([])
+    row[0].set_ylabel(name, fontsize=6)
+  for ax, title in zip(axes[0], titles):
+    ax.set_title(title, fontsize=6)
+  fig.suptitle(f'{summary["name"]} ({summary["machine"]})', fontsize=7)
+  fig.tight_layout()
+  fig.savefig(path)
+  plt.close(fig)
+
+
+if __name__ == '__main__':
+  main()

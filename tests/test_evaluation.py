@@ -1,0 +1,42 @@
+"""Region masks and regional PSNR of internal/evaluation.py (used by benchmarks/edge_error.py)."""
+
+import numpy as np
+import pytest
+
+from internal import evaluation
+from internal import image
+
+
+def test_depth_edge_mask_marks_exactly_the_footprints_that_span_a_step():
+  depth = np.full((8, 64), 3.0)
+  depth[:, 32:] = 5.0
+  mask = evaluation.depth_edge_mask(depth, np.ones_like(depth), radius_px=2,
+                                    relative_jump=0.12, background_depth=20.0)
+  # A pixel's footprint reaches 2 columns either side: columns 30..33 see both depths.
+  np.testing.assert_array_equal(np.flatnonzero(mask[4]), [30, 31, 32, 33])
+  assert mask.all(axis=0)[30:34].all()
+
+
+def test_depth_edge_mask_ignores_slopes_and_sees_background_as_far():
+  depth = np.tile(np.linspace(3.0, 4.0, 64), (16, 1))  # A floor receding: 1.6% per pixel.
+  acc = np.ones_like(depth)
+  assert not evaluation.depth_edge_mask(depth, acc, 3, 0.12, 20.0).any()
+  acc[:, 40:] = 0.0  # Background to the right: its rendered depth is meaningless.
+  depth[:, 40:] = np.random.default_rng(0).uniform(0.0, 10.0, (16, 24))
+  mask = evaluation.depth_edge_mask(depth, acc, 3, 0.12, 20.0)
+  np.testing.assert_array_equal(np.flatnonzero(mask[8]), np.arange(37, 43))
+
+
+def test_masked_psnr_matches_the_image_psnr_and_a_brute_force_subset():
+  rng = np.random.default_rng(0)
+  reference = rng.uniform(0, 1, (2, 16, 16, 3))
+  rendered = np.clip(reference + rng.normal(0, 0.05, reference.shape), 0, 1)
+  everything = np.ones((2, 16, 16), bool)
+  whole = image.psnr(image.quantize_srgb(rendered), image.quantize_srgb(reference))
+  assert evaluation.masked_psnr(rendered, reference, everything) == pytest.approx(whole)
+  mask = rng.uniform(size=(2, 16, 16)) < 0.3
+  a = image.quantize_srgb(rendered)[mask] / 255.0
+  b = image.quantize_srgb(reference)[mask] / 255.0
+  expected = -10 * np.log10(np.mean((a - b) ** 2))
+  assert evaluation.masked_psnr(rendered, reference, mask) == pytest.approx(expected)
+  assert np.isnan(evaluation.masked_psnr(rendered, reference, np.zeros_like(mask)))
