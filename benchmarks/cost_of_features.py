@@ -1,6 +1,6 @@
 """What a filter costs when a scene does not use it, side by side in one run; and scaling.
 
-  python benchmarks/cost_of_features.py --quick      # CPU, about 3 minutes
+  python benchmarks/cost_of_features.py --quick --rounds 15   # CPU, 14 minutes with 3 builds
   python benchmarks/cost_of_features.py --gin_bindings="Config.data_dir='...'"   # another scene
 
 Variants (every one with the L2 loss, so only the filters differ; the filtered MLE loss is
@@ -12,11 +12,13 @@ timed as a row of its own):
   motion           configs/motion.gin, zero twist, every training ray sharp
   lens_and_motion  configs/dof_motion.gin, both at their identity
   filtered_mle     configs/cpu.gin with the filtered MLE loss instead of L2
-Each is timed rendering a test view (one evaluation per pixel; the fastest of
-`RENDER_REPEATS` renders in a row) and taking training steps, in rounds over the variants in a
-new random order each round (medians of per-round ratios), so machine noise and a variant's
-place in the round hit all alike; FLOPs come
-from XLA's cost analysis of the compiled render and step. Parameters are freshly initialised:
+Each is compiled `--builds` times (separate executables and buffers: where a program's code and
+data land in memory moves its speed by a few percent, so one build per variant would mistake
+that for a cost) and each build is timed rendering a test view (one evaluation per pixel; the
+fastest of `RENDER_REPEATS` renders in a row) and taking training steps, in rounds over all
+builds in a new random order each round (per build, the median of its per-round ratios to the
+plain builds' mean; per variant, the mean over its builds), so machine noise and a build's place in the round hit all alike; FLOPs come from XLA's
+cost analysis of the compiled render and step. Parameters are freshly initialised:
 cost does not depend on what was learnt. Then render time against image size and step time
 against batch size for the plain model. Writes benchmarks/results/<name>.{json,md,png}.
 """
@@ -79,8 +81,8 @@ def flops_of(jitted, *args) -> float | None:
   return None if not analysis or 'flops' not in analysis else float(analysis['flops'])
 
 
-def build(name: str, gin_configs: list[str], bindings: list[str], batch_size: int | None = None
-          ) -> Variant:
+def build(name: str, gin_configs: list[str], bindings: list[str], batch_size: int | None = None,
+          with_flops: bool = True) -> Variant:
   config = configs.load_config(gin_configs, bindings)
   if batch_size is not None:
     config = dataclasses.replace(config, batch_size=batch_size)
@@ -96,8 +98,9 @@ def build(name: str, gin_configs: list[str], bindings: list[str], batch_size: in
   first_chunk = jax.tree_util.tree_map(
       lambda x: np.asarray(x).reshape((-1,) + x.shape[2:])[:config.render_chunk_size],
       variant.view)
-  variant.flops = {'render': flops_of(render_fn, first_chunk),
-                   'step': flops_of(step_fn, state, batcher(0))}
+  if with_flops:
+    variant.flops = {'render': flops_of(render_fn, first_chunk),
+                     'step': flops_of(step_fn, state, batcher(0))}
   render_seconds(variant)  # Compile both before any timing.
   step_n(variant, 1)
   return variant
@@ -124,21 +127,28 @@ def step_n(variant: Variant, num_steps: int) -> float:
   return (time.perf_counter() - start) / num_steps
 
 
-def overheads(variants: dict[str, Variant]) -> dict:
-  base = variants['plain']
+def overheads(variants: dict[str, list[Variant]]) -> dict:
+  """Per variant: median times; per build, the median over rounds of the ratio of its time to
+  the plain builds' mean time in the same round (minus 1); the overhead, the mean of those over
+  the variant's builds (robust to a slow round, and each build's place in memory averaged)."""
+  plain_mean = lambda what: np.mean([getattr(v, f'{what}_seconds') for v in variants['plain']],
+                                    axis=0)
   median = lambda xs: float(np.median(xs))
+  base = variants['plain'][0]
   out = {}
-  for name, v in variants.items():
-    entry = {'render_seconds': median(v.render_seconds), 'step_seconds': median(v.step_seconds),
-             'render_flops': v.flops['render'], 'step_flops': v.flops['step']}
-    if name != 'plain':
-      # Per-round ratios against the plain model's time in the same round, then the median.
-      entry['render_overhead'] = median(np.array(v.render_seconds)
-                                        / np.array(base.render_seconds)) - 1
-      entry['step_overhead'] = median(np.array(v.step_seconds) / np.array(base.step_seconds)) - 1
-      for what in ('render', 'step'):
-        if v.flops[what] and base.flops[what]:
-          entry[f'{what}_flops_overhead'] = v.flops[what] / base.flops[what] - 1
+  for name, builds in variants.items():
+    first = builds[0]
+    entry = {'render_seconds': median([v.render_seconds for v in builds]),
+             'step_seconds': median([v.step_seconds for v in builds]),
+             'render_flops': first.flops['render'], 'step_flops': first.flops['step'],
+             'builds': len(builds)}
+    for what in ('render', 'step'):
+      entry[f'{what}_build_ratios'] = [
+          median(np.array(getattr(v, f'{what}_seconds')) / plain_mean(what)) - 1 for v in builds]
+      if name != 'plain':
+        entry[f'{what}_overhead'] = float(np.mean(entry[f'{what}_build_ratios']))
+        if first.flops[what] and base.flops[what]:
+          entry[f'{what}_flops_overhead'] = first.flops[what] / base.flops[what] - 1
     out[name] = entry
   return out
 
@@ -179,18 +189,25 @@ def write_table(path: str, summary: dict) -> None:
   results, scale = summary['features'], summary['scaling']
   plain = results['plain']
   pct = lambda x: 'n/a' if x is None else f'{100 * x:+.1f}%'
+  spread = lambda ratios: ' / '.join(pct(r) for r in ratios)
   lines = [f'# Cost of features a scene does not use ({summary["machine"]})', '',
            f'Plain model: {plain["render_seconds"]:.3f} s per {summary["image_size"]} image, '
            f'{1000 * plain["step_seconds"]:.1f} ms per step (batch {summary["batch_size"]}). '
-           f'Overheads are medians of per-round ratios to the plain model over '
-           f'{summary["rounds"]} rounds (variants in a new random order each round; a render '
-           f'time is the fastest of {RENDER_REPEATS} in a row). The two variants that compile '
-           f'to the plain render graph (code present, not enabled; the loss) show the noise.', '',
-           '| variant | render overhead | step overhead | render FLOPs | step FLOPs |',
+           f'Each variant is compiled {summary["builds"]} times (separate executables and '
+           f'buffers) and timed in {summary["rounds"]} rounds, every build in a new random order '
+           f'each round (a render time is the fastest of {RENDER_REPEATS} in a row); a build\'s '
+           f'overhead is the median over rounds of its time over the plain builds\' mean time in '
+           f'the round, minus 1, and a variant\'s is the mean of its builds\'. The two variants that compile to the plain render graph (code present, '
+           f'not enabled; the loss) show the noise, and so does the spread between builds of the '
+           f'plain model itself: render {spread(plain["render_build_ratios"])}, step '
+           f'{spread(plain["step_build_ratios"])} (each build against their mean).', '',
+           '| variant | render overhead (per build) | step overhead (per build) | render FLOPs '
+           '| step FLOPs |',
            '|---|---:|---:|---:|---:|']
+  with_builds = lambda r, what: f'{pct(r[f"{what}_overhead"])} ({spread(r[f"{what}_build_ratios"])})'
   for name, label in LABELS.items():
     r = results[name]
-    lines.append(f'| {label} | {pct(r["render_overhead"])} | {pct(r["step_overhead"])} | '
+    lines.append(f'| {label} | {with_builds(r, "render")} | {with_builds(r, "step")} | '
                  f'{pct(r.get("render_flops_overhead"))} | {pct(r.get("step_flops_overhead"))} |')
   lines += ['', f'Within 2% (render and step) for every filter at its identity: '
                 f'**{summary["all_within_2_percent"]}**.', '',
@@ -200,8 +217,7 @@ def write_table(path: str, summary: dict) -> None:
   lines += ['', '| batch size | ms / step | rays / s |', '|---:|---:|---:|']
   lines += [f'| {r["batch_size"]} | {1000 * r["seconds_per_step"]:.1f} | '
             f'{r["rays_per_second"]:.0f} |' for r in scale['step']]
-  with open(path, 'w') as f:
-    f.write('\n'.join(lines) + '\n')
+  cli.write_text_atomic(path, '\n'.join(lines) + '\n')
   print('\n'.join(lines))
 
 
@@ -212,6 +228,11 @@ def write_plot(path: str, summary: dict) -> None:
   x = np.arange(len(names))
   ax.bar(x - 0.2, [100 * results[n]['render_overhead'] for n in names], 0.4, label='render')
   ax.bar(x + 0.2, [100 * results[n]['step_overhead'] for n in names], 0.4, label='train step')
+  for offset, what in ((-0.2, 'render'), (0.2, 'step')):  # Each build against the plain builds.
+    for i, n in enumerate(names):
+      ratios = results[n][f'{what}_build_ratios']
+      ax.plot([i + offset] * len(ratios), [100 * r for r in ratios], 'k.', markersize=3,
+              label='single builds' if (i, what) == (0, 'render') else None)
   ax.axhline(2, color='k', lw=0.6, ls='--')
   ax.axhline(-2, color='k', lw=0.6, ls='--')
   ax.set_xticks(x, [n.replace('_', '\n') for n in names], fontsize=7)
@@ -221,6 +242,7 @@ def write_plot(path: str, summary: dict) -> None:
   ax.grid(alpha=0.3, axis='y')
   fig.tight_layout()
   fig.savefig(path)
+  plt.close(fig)
 
 
 def main() -> None:
@@ -229,24 +251,29 @@ def main() -> None:
   parser.add_argument('--quick', action='store_true', help='fewer rounds and sizes')
   parser.add_argument('--rounds', type=int, default=None)
   parser.add_argument('--steps_per_round', type=int, default=20)
+  parser.add_argument('--builds', type=int, default=3,
+                      help='separately compiled copies of each variant, whose times are averaged')
   parser.add_argument('--name', default='cost_of_features')
   parser.add_argument('--gin_bindings', action='append', default=[],
                       help='extra bindings for every variant (e.g. another scene)')
   args = parser.parse_args()
   rounds = args.rounds or (5 if args.quick else 15)
-  variants = {name: build(name, gin_configs, bindings + args.gin_bindings)
-              for name, (gin_configs, bindings) in VARIANTS.items()}
+  # Builds in turn (plain, lens, ..., plain, lens, ...), so no variant owns the first buffers.
+  builds = [build(name, gin_configs, bindings + args.gin_bindings, with_flops=copy == 0)
+            for copy in range(args.builds) for name, (gin_configs, bindings) in VARIANTS.items()]
   order_rng = np.random.default_rng(0)
   for _ in range(rounds):
-    for name in order_rng.permutation(list(variants)):
-      v = variants[name]
+    for index in order_rng.permutation(len(builds)):
+      v = builds[index]
       v.render_seconds.append(render_seconds(v, RENDER_REPEATS))
       v.step_seconds.append(step_n(v, args.steps_per_round))
+  variants = {name: [v for v in builds if v.name == name] for name in VARIANTS}
   features = overheads(variants)
   checked = ('lens_not_enabled', 'lens', 'motion', 'lens_and_motion')
-  plain = variants['plain']
+  plain = variants['plain'][0]
   summary = {
       'name': args.name, 'machine': render_command.machine_name(), 'rounds': rounds,
+      'builds': args.builds,
       'steps_per_round': args.steps_per_round, 'batch_size': plain.config.batch_size,
       'image_size': 'x'.join(str(n) for n in plain.view.origins.shape[:2]),
       'features': features,
