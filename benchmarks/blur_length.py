@@ -74,7 +74,7 @@ def main() -> None:
           np.asarray(models.render_image(ours_fn, v, chunk)['rgb']),
           np.asarray(models.render_image(mc_fn, v, chunk)['rgb']))['psnr'] for v in views])))
     rows.append({'setting': setting['name'], 'parameters': blur_quality.parameters(setting),
-                 'blur_px': setting.get('blur_px', setting.get('streak_px_median')),
+                 'blur_px': blur_quality.blur_px(setting),
                  'psnr_vs_mc': dict(zip(SCALES, scores))})
     print(json.dumps(rows[-1]), flush=True)
 

@@ -67,7 +67,7 @@ def main() -> None:
     # Side by side, same run.
     sharp_again = evaluation.time_and_score(sharp_fn, sharp_views, split.images, chunk)
     entry = {'setting': setting['name'], 'parameters': parameters(setting),
-             'blur_px': setting.get('blur_px', setting.get('streak_px_median')), 'ours': one,
+             'blur_px': blur_px(setting), 'ours': one,
              'time_ratio_vs_sharp': one['seconds_per_image'] / sharp_again['seconds_per_image'],
              'monte_carlo': {}}
     for n in [int(x) for x in args.mc.split(',')]:
@@ -125,6 +125,11 @@ def with_setting(rays, setting: dict, split):
   if 'A' in setting:
     rays = render_command.with_lens(rays, setting['F'], setting['A'], split)
   return rays
+
+
+def blur_px(setting: dict) -> float:
+  """The setting's blur in pixels (settings.json: `blur_px`, or `streak_px_median` for motion)."""
+  return setting.get('blur_px', setting.get('streak_px_median'))
 
 
 def parameters(setting: dict) -> str:

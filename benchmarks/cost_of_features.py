@@ -12,13 +12,14 @@ timed as a row of its own):
   motion           configs/motion.gin, zero twist, every training ray sharp
   lens_and_motion  configs/dof_motion.gin, both at their identity
   filtered_mle     configs/cpu.gin with the filtered MLE loss instead of L2
-Each is compiled `--builds` times (separate executables and buffers: where a program's code and
-data land in memory moves its speed by a few percent, so one build per variant would mistake
-that for a cost) and each build is timed rendering a test view (one evaluation per pixel; the
-fastest of `RENDER_REPEATS` renders in a row) and taking training steps, in rounds over all
-builds in a new random order each round (per build, the median of its per-round ratios to the
-plain builds' mean; per variant, the mean over its builds), so machine noise and a build's place in the round hit all alike; FLOPs come from XLA's
-cost analysis of the compiled render and step. Parameters are freshly initialised:
+Each is compiled `--builds` times (separate executables and buffers: on the 2-core CPU separate
+compilations of one graph ran up to 8% apart (medians over 15 rounds), so one build per variant
+would mistake that for a cost) and each build is timed rendering a test view (one evaluation per
+pixel; the fastest of `RENDER_REPEATS` renders in a row) and taking training steps, in rounds
+over all builds in a new random order each round (per build, the median of its per-round ratios
+to the plain builds' mean; per variant, the mean over its builds), so machine noise and a
+build's place in the round hit all alike; FLOPs come from XLA's cost analysis of the compiled
+render and step. Parameters are freshly initialised:
 cost does not depend on what was learnt. Then render time against image size and step time
 against batch size for the plain model. Writes benchmarks/results/<name>.{json,md,png}.
 """
@@ -131,8 +132,8 @@ def overheads(variants: dict[str, list[Variant]]) -> dict:
   """Per variant: median times; per build, the median over rounds of the ratio of its time to
   the plain builds' mean time in the same round (minus 1); the overhead, the mean of those over
   the variant's builds (robust to a slow round, and each build's place in memory averaged)."""
-  plain_mean = lambda what: np.mean([getattr(v, f'{what}_seconds') for v in variants['plain']],
-                                    axis=0)
+  plain_mean = {what: np.mean([getattr(v, f'{what}_seconds') for v in variants['plain']], axis=0)
+                for what in ('render', 'step')}  # [rounds] each.
   median = lambda xs: float(np.median(xs))
   base = variants['plain'][0]
   out = {}
@@ -144,7 +145,7 @@ def overheads(variants: dict[str, list[Variant]]) -> dict:
              'builds': len(builds)}
     for what in ('render', 'step'):
       entry[f'{what}_build_ratios'] = [
-          median(np.array(getattr(v, f'{what}_seconds')) / plain_mean(what)) - 1 for v in builds]
+          median(np.array(getattr(v, f'{what}_seconds')) / plain_mean[what]) - 1 for v in builds]
       if name != 'plain':
         entry[f'{what}_overhead'] = float(np.mean(entry[f'{what}_build_ratios']))
         if first.flops[what] and base.flops[what]:
@@ -197,14 +198,16 @@ def write_table(path: str, summary: dict) -> None:
            f'buffers) and timed in {summary["rounds"]} rounds, every build in a new random order '
            f'each round (a render time is the fastest of {RENDER_REPEATS} in a row); a build\'s '
            f'overhead is the median over rounds of its time over the plain builds\' mean time in '
-           f'the round, minus 1, and a variant\'s is the mean of its builds\'. The two variants that compile to the plain render graph (code present, '
-           f'not enabled; the loss) show the noise, and so does the spread between builds of the '
+           f'the round, minus 1, and a variant\'s is the mean of its builds\'. The two variants '
+           f'that compile to the plain render graph (code present, not enabled; the loss) show '
+           f'the noise, and so does the spread between builds of the '
            f'plain model itself: render {spread(plain["render_build_ratios"])}, step '
            f'{spread(plain["step_build_ratios"])} (each build against their mean).', '',
            '| variant | render overhead (per build) | step overhead (per build) | render FLOPs '
            '| step FLOPs |',
            '|---|---:|---:|---:|---:|']
-  with_builds = lambda r, what: f'{pct(r[f"{what}_overhead"])} ({spread(r[f"{what}_build_ratios"])})'
+  with_builds = lambda r, what: (f'{pct(r[f"{what}_overhead"])} '
+                                 f'({spread(r[f"{what}_build_ratios"])})')
   for name, label in LABELS.items():
     r = results[name]
     lines.append(f'| {label} | {with_builds(r, "render")} | {with_builds(r, "step")} | '

@@ -65,7 +65,7 @@ def main() -> None:
 
   rows, panels = [], []
   for setting in settings:
-    blur_px = setting.get('blur_px', setting.get('streak_px_median'))
+    blur_px = blur_quality.blur_px(setting)
     radius = int(np.ceil(blur_px / 2)) + 1
     masks = np.stack([evaluation.depth_edge_mask(s['depth'], s['acc'], radius,
                                                  args.relative_jump, 2 * split.far)

@@ -93,10 +93,9 @@ def depth_edge_mask(depth: np.ndarray, acc: np.ndarray, radius_px: int,
 
 def masked_psnr(rendered_linear: np.ndarray, reference_linear: np.ndarray,
                 mask: np.ndarray) -> float:
-  """PSNR (dB, 8-bit sRGB like `image_metrics`) over the pixels of an [H, W] bool mask; nan if
-  the mask is empty."""
+  """PSNR (dB, 8-bit sRGB like `image_metrics`) over the pixels of a bool mask [..., H, W] of
+  images [..., H, W, 3] (the error pooled over all of them); nan if the mask is empty."""
   if not np.any(mask):
     return float('nan')
-  a = image.quantize_srgb(rendered_linear)[mask].astype(np.float64) / 255.0
-  b = image.quantize_srgb(reference_linear)[mask].astype(np.float64) / 255.0
-  return float(image.mse_to_psnr(np.mean((a - b) ** 2)))
+  return image.psnr(image.quantize_srgb(rendered_linear)[mask],
+                    image.quantize_srgb(reference_linear)[mask])
