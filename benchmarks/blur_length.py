@@ -116,7 +116,7 @@ def write_plot(path: str, summary: dict) -> None:
   ax.set_title(summary['name'], fontsize=9)
   ax.legend(fontsize=7)
   fig.tight_layout()
-  fig.savefig(path)
+  cli.save_figure_atomic(fig, path)
   plt.close(fig)
 
 

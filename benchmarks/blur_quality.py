@@ -81,7 +81,8 @@ def main() -> None:
     results.append(entry)
     print(json.dumps(entry))
 
-  summary = {'name': args.name, 'configs': args.gin_configs, 'step': step,
+  summary = {'name': args.name, 'configs': args.gin_configs, 'bindings': args.gin_bindings,
+             'step': step,
              'filter': args.filter, 'kernel': '+'.join(type(k).__name__ for k in kernels),
              'aperture_shape': next((k.aperture_shape for k in kernels
                                      if isinstance(k, filters.LensFilter)), None),
@@ -89,8 +90,7 @@ def main() -> None:
              'sharp_test': sharp, 'settings': results}
   os.makedirs(RESULTS, exist_ok=True)
   stem = os.path.join(RESULTS, args.name)
-  with open(stem + '.json', 'w') as f:
-    json.dump(summary, f, indent=2)
+  cli.write_text_atomic(stem + '.json', json.dumps(summary, indent=2))
   write_table(stem + '.md', summary)
   write_plot(stem + '.png', summary)
 
@@ -145,8 +145,9 @@ def write_table(path: str, summary: dict) -> None:
   mcs = list(summary['settings'][0]['monte_carlo'])
   what = {'lens': f'{summary["aperture_shape"]} aperture', 'motion': 'camera motion',
           'both': f'{summary["aperture_shape"]} aperture and camera motion'}[summary['filter']]
+  run = ' '.join(summary['configs'] + summary.get('bindings', []))
   lines = [f'# {summary["name"]}: one evaluation vs Monte Carlo vs ground truth', '',
-           f'{what}, step {summary["step"]}, {summary["machine"]}. '
+           f'{what}, `{run}`, step {summary["step"]}, {summary["machine"]}. '
            f'Sharp test PSNR {summary["sharp_test"]["psnr"]:.2f} dB. PSNR in dB against the '
            f'ground truth, mean over test views (MC with N >= 64 on fewer views: see JSON).', '',
            '| setting | parameters | blur px | ours | ' + ' | '.join(f'MC {n}' for n in mcs)
@@ -157,8 +158,7 @@ def write_table(path: str, summary: dict) -> None:
                  f'{e["ours"]["psnr"]:.2f} | '
                  + ' | '.join(f'{e["monte_carlo"][n]["psnr"]:.2f}' for n in mcs)
                  + f' | {e["time_ratio_vs_sharp"]:.3f} |')
-  with open(path, 'w') as f:
-    f.write('\n'.join(lines) + '\n')
+  cli.write_text_atomic(path, '\n'.join(lines) + '\n')
   print('\n'.join(lines))
 
 
@@ -179,7 +179,7 @@ def write_plot(path: str, summary: dict) -> None:
   ax.grid(alpha=0.3)
   ax.legend(fontsize=5, ncol=2)
   fig.tight_layout()
-  fig.savefig(path)
+  cli.save_figure_atomic(fig, path)
 
 
 if __name__ == '__main__':

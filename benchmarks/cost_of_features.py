@@ -244,7 +244,7 @@ def write_plot(path: str, summary: dict) -> None:
   ax.legend(fontsize=7)
   ax.grid(alpha=0.3, axis='y')
   fig.tight_layout()
-  fig.savefig(path)
+  cli.save_figure_atomic(fig, path)
   plt.close(fig)
 
 

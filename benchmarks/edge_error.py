@@ -136,7 +136,7 @@ def write_figure(path: str, summary: dict, panels: list) -> None:
     ax.set_title(title, fontsize=6)
   fig.suptitle(f'{summary["name"]} ({summary["machine"]})', fontsize=7)
   fig.tight_layout()
-  fig.savefig(path)
+  cli.save_figure_atomic(fig, path)
   plt.close(fig)
 
 

@@ -226,8 +226,7 @@ def write_table(path: str, summary: dict) -> None:
       lines.append(f'| {e["setting"]} ({e["parameters"]}) | {e["ours"]["psnr"]:.2f} | '
                    + (f'{r:.1f}x' if r is not None else 'null: ' + e['reason']) + ' |')
     lines.append('')
-  with open(path, 'w') as f:
-    f.write('\n'.join(lines))
+  cli.write_text_atomic(path, '\n'.join(lines))
   print('\n'.join(lines))
 
 
@@ -261,7 +260,7 @@ def write_plot(path: str, summary: dict) -> None:
     ax.legend(fontsize=7, loc='lower right')
   fig.suptitle(summary['machine'], fontsize=7)
   fig.tight_layout()
-  fig.savefig(path)
+  cli.save_figure_atomic(fig, path)
 
 
 def main() -> None:

@@ -20,6 +20,8 @@ import matplotlib
 matplotlib.use('Agg')
 import matplotlib.pyplot as plt
 
+from internal import cli
+
 RESULTS = os.path.join(os.path.dirname(os.path.abspath(__file__)), 'results')
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
@@ -60,8 +62,7 @@ def main() -> None:
   }
   os.makedirs(RESULTS, exist_ok=True)
   stem = os.path.join(RESULTS, f'{args.name}_train_curve')
-  with open(stem + '.json', 'w') as f:
-    json.dump(result, f, indent=2)
+  cli.write_text_atomic(stem + '.json', json.dumps(result, indent=2))
 
   fig, ax = plt.subplots(figsize=(5, 3.5), dpi=120)
   ax.plot([p['train_seconds'] / 60 for p in result['curve']],
@@ -71,7 +72,7 @@ def main() -> None:
   ax.set_title(f'{args.name}: {result["machine"]}', fontsize=8)
   ax.grid(alpha=0.3)
   fig.tight_layout()
-  fig.savefig(stem + '.png')
+  cli.save_figure_atomic(fig, stem + '.png')
 
   lines = [f'# {args.name}: test PSNR against training time', '',
            f'Machine: {result["machine"]}; {result["mean_steps_per_second"]:.1f} steps/s, '
@@ -79,8 +80,7 @@ def main() -> None:
            '', '| step | minutes | test PSNR (dB) | test SSIM |', '|---:|---:|---:|---:|']
   lines += [f'| {p["step"]} | {p["train_seconds"] / 60:.2f} | {p["test_psnr"]:.2f} | '
             f'{p["test_ssim"]:.4f} |' for p in result['curve']]
-  with open(stem + '.md', 'w') as f:
-    f.write('\n'.join(lines) + '\n')
+  cli.write_text_atomic(stem + '.md', '\n'.join(lines) + '\n')
   print('\n'.join(lines))
 
 

@@ -2,6 +2,7 @@
 writes, and turning user-input errors into one line and a non-zero exit."""
 
 import argparse
+import io
 import os
 import sys
 import tempfile
@@ -79,6 +80,13 @@ def write_bytes_atomic(path: str, data: bytes) -> None:
   except BaseException:
     os.unlink(tmp)
     raise
+
+
+def save_figure_atomic(fig, path: str) -> None:
+  """Saves a matplotlib figure (format from the path's extension) with `write_bytes_atomic`."""
+  buffer = io.BytesIO()
+  fig.savefig(buffer, format=os.path.splitext(path)[1][1:])
+  write_bytes_atomic(path, buffer.getvalue())
 
 
 def run(main: Callable[[list[str]], None], argv: list[str]) -> None:
