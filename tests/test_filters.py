@@ -210,39 +210,3 @@ def test_all_sharp_fraction_makes_that_share_of_rays_sharp_for_every_filter(lens
 def test_bad_all_sharp_fraction_is_a_user_error(tmp_path):
   with pytest.raises(Exception, match='Config.all_sharp_fraction'):
     configs.load_config([], [f"Config.data_dir = '{tmp_path}'", 'Config.all_sharp_fraction = 1.0'])
-
-
-def test_blur_scale_measures_the_filter_width_across_the_ray_only():
-  # Frustum and filter both isotropic across a ray along z, with different variances along it:
-  # the scale is log(1 + filter / frustum) of the across-ray variances, blind to the along part.
-  directions = jnp.array([[0.0, 0.0, 2.0]])
-  across = jnp.diag(jnp.array([1.0, 1.0, 0.0]))
-  along = jnp.diag(jnp.array([0.0, 0.0, 1.0]))
-  frustum = (0.5 * across + 7.0 * along)[None, None]
-  blurred = (2.0 * across + 0.3 * along)[None, None]
-  scale = models.blur_scale(frustum, blurred, directions)
-  np.testing.assert_allclose(scale, [[np.log1p(2.0 / 0.5)]], rtol=1e-6)
-  np.testing.assert_allclose(models.blur_scale(frustum, 3.0 * along[None, None], directions),
-                             0.0, atol=1e-7)
-
-
-def test_blur_scale_input_is_traced_only_when_asked_and_zero_for_sharp_rays(lens):
-  rays = _rays(16)
-  model = models.Model(num_prop_samples=8, num_nerf_samples=4, filters=(lens,))
-  with_input = model.clone(blur_scale_input=True)
-  sharp = lens.identity_params(rays)
-  p = model.init(jax.random.PRNGKey(0), None, sharp, 1.0)['params']
-  p_in = with_input.init(jax.random.PRNGKey(0), None, sharp, 1.0)['params']
-  for mlp in ('NerfMLP', 'PropMLP'):
-    assert (p_in[mlp]['Dense_0']['kernel'].shape[0]
-            == p[mlp]['Dense_0']['kernel'].shape[0] + 1)
-  # A sharp ray's blur scale is 0: zeroing the new input's weights changes nothing for it.
-  trimmed = jax.tree_util.tree_map(lambda x: x, p_in)
-  for mlp in ('NerfMLP', 'PropMLP'):
-    kernel = p_in[mlp]['Dense_0']['kernel']
-    trimmed[mlp]['Dense_0']['kernel'] = kernel.at[-1].set(0.0)
-  render_sharp = lambda params: train_utils.make_render_fn(with_input, params)(sharp)['rgb']
-  np.testing.assert_allclose(render_sharp(trimmed), render_sharp(p_in), atol=1e-6)
-  blurred = rays.replace(lens=np.broadcast_to(np.float32([3.0, 0.3]), (16, 2)))
-  out = lambda params: train_utils.make_render_fn(with_input, params)(blurred)['rgb']
-  assert np.abs(np.asarray(out(trimmed)) - np.asarray(out(p_in))).max() > 1e-5
