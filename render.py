@@ -15,7 +15,9 @@ world units (for a Blender scene, those of its transforms.json). With a model tr
 filter (configs/dof.gin) a depth-of-field image costs one evaluation per pixel; --mc_samples N
 instead averages N lens rays per pixel through the same model's sharp mode (any model). Camera
 motion (--motion, a twist per exposure in the camera frame) works the same way with a model
-trained with a motion filter (configs/motion.gin), and combines with the lens flags.
+trained with a motion filter (configs/motion.gin), and combines with the lens flags;
+--exposure_parts K splits the exposure into K equal parts, each rendered in one evaluation with
+its part of the motion, and averages them: K evaluations per pixel, for long streaks.
 
 Frames are DIR/{index:03d}.png in view (or path, or sweep) order; a path or sweep also gives
 DIR/video.mp4, a sweep DIR/contact_sheet.png with the settings labelled. DIR/timing.json holds
@@ -70,6 +72,10 @@ def parse_args(argv: list[str]) -> argparse.Namespace:
   parser.add_argument('--mc_samples', type=int, default=0,
                       help='Monte Carlo baseline: average N lens rays / poses per pixel '
                       '(0: one evaluation)')
+  parser.add_argument('--exposure_parts', type=int, default=1, metavar='K',
+                      help='with --motion: split the exposure into K equal parts, each rendered '
+                      'in one evaluation with its part of the motion, and average them (K '
+                      'evaluations per pixel; sharper occluder edges on long streaks)')
   parser.add_argument('--sweep', choices=['focus', 'aperture'], default=None,
                       help='render the first view over a range of focus depths or apertures')
   parser.add_argument('--seed', type=int, default=0, help='seed of the Monte Carlo lens samples')
@@ -81,6 +87,11 @@ def parse_args(argv: list[str]) -> argparse.Namespace:
     raise cli.flag_error('--fps', f'must be positive, got {args.fps}')
   if args.mc_samples < 0:
     raise cli.flag_error('--mc_samples', f'must be >= 0, got {args.mc_samples}')
+  if args.exposure_parts < 1:
+    raise cli.flag_error('--exposure_parts', f'must be >= 1, got {args.exposure_parts}')
+  if args.exposure_parts > 1 and (args.mc_samples or args.motion is None):
+    raise cli.flag_error('--exposure_parts', 'splits the exposure of a --motion rendered in one '
+                         'evaluation per part: needs --motion and no --mc_samples')
   if not np.isfinite(args.aperture) or args.aperture < 0:
     raise cli.flag_error('--aperture', f'must be finite and >= 0, got {args.aperture}')
   if args.focus is not None and not (np.isfinite(args.focus) and args.focus > 0):
@@ -136,6 +147,11 @@ def main(argv: list[str]) -> None:
                            '(see configs/dof.gin, configs/motion.gin), so it cannot render that '
                            'blur in one evaluation; --mc_samples N renders the Monte Carlo '
                            'baseline')
+  if args.exposure_parts > 1:
+    if motion not in model.filters:
+      raise cli.flag_error('--exposure_parts', 'this model was trained without a MotionFilter '
+                           '(see configs/motion.gin)')
+    render_fn = train_utils.make_exposure_parts_render_fn(model, params, args.exposure_parts)
 
   jobs = [with_motion(with_lens(rays, f, a, split), args.twist, split)
           for f, a in settings for rays in views]
@@ -143,8 +159,9 @@ def main(argv: list[str]) -> None:
   timing.update(focus=settings[0][0] if len(settings) == 1 else None,
                 aperture=settings[0][1] if len(settings) == 1 else None,
                 aperture_shape=lens.aperture_shape, motion=args.twist.tolist(),
-                mc_samples=args.mc_samples,
-                evaluations_per_pixel=max(1, args.mc_samples) if kernels else 1)
+                mc_samples=args.mc_samples, exposure_parts=args.exposure_parts,
+                evaluations_per_pixel=(max(1, args.mc_samples) * args.exposure_parts
+                                       if kernels else 1))
   os.makedirs(args.out, exist_ok=True)
   for index, frame in enumerate(frames):
     write_png(os.path.join(args.out, f'{index:03d}.png'), frame)

@@ -10,7 +10,9 @@ averages), renders the test views (a) once per pixel with the filter's parameter
 and (b) by Monte Carlo with N kernel samples (lens rays or poses along the exposure) per pixel
 through the same model's sharp mode, and scores both against the ground truth (PSNR, SSIM on
 8-bit sRGB). Sharp renders of the same views are timed in the same run, for the one-evaluation /
-sharp time ratio. Writes results/<name>.json, .md and .png (PSNR against seconds per image).
+sharp time ratio. With --parts K,.. (motion) also (c) the exposure split into K parts, each
+rendered in one evaluation (train_utils.make_exposure_parts_render_fn). Writes
+results/<name>.json, .md and .png (PSNR against seconds per image).
 """
 
 import argparse
@@ -44,6 +46,9 @@ def main() -> None:
   parser.add_argument('--filter', choices=['lens', 'motion', 'both'], default='lens',
                       help='both: lens and motion together (a model with both filters)')
   parser.add_argument('--mc', default='1,4,16,64,256', help='Monte Carlo rays per pixel')
+  parser.add_argument('--parts', default='',
+                      help='motion: also render with the exposure split into K parts, each in '
+                      'one evaluation (K evaluations per pixel), e.g. 2,4')
   parser.add_argument('--mc_large_views', type=int, default=2,
                       help='views scored for N >= 64 (all views for smaller N)')
   args = parser.parse_args()
@@ -59,6 +64,10 @@ def main() -> None:
   sharp_views = base_views  # Rays without lens parameters render with the identity (A = 0).
   sharp = evaluation.time_and_score(sharp_fn, sharp_views, split.images, chunk)
 
+  parts = [int(k) for k in args.parts.split(',') if k]
+  if parts and args.filter == 'lens':
+    raise SystemExit('--parts: splits a motion exposure; give --filter motion or both')
+  parts_fns = {k: train_utils.make_exposure_parts_render_fn(model, params, k) for k in parts}
   results = []
   for setting in settings:
     gt = datasets.load_ground_truth(config.data_dir, setting, len(base_views), config.background)
@@ -70,6 +79,9 @@ def main() -> None:
              'blur_px': blur_px(setting), 'ours': one,
              'time_ratio_vs_sharp': one['seconds_per_image'] / sharp_again['seconds_per_image'],
              'monte_carlo': {}}
+    if parts_fns:
+      entry['exposure_parts'] = {k: evaluation.time_and_score(fn, views, gt, chunk)
+                                 for k, fn in parts_fns.items()}
     for n in [int(x) for x in args.mc.split(',')]:
       k = len(views) if n < 64 else args.mc_large_views
       mc_fn = train_utils.make_monte_carlo_render_fn(model, params, kernels, n, seed=n)
@@ -143,6 +155,7 @@ def parameters(setting: dict) -> str:
 
 def write_table(path: str, summary: dict) -> None:
   mcs = list(summary['settings'][0]['monte_carlo'])
+  parts = list(summary['settings'][0].get('exposure_parts', {}))
   what = {'lens': f'{summary["aperture_shape"]} aperture', 'motion': 'camera motion',
           'both': f'{summary["aperture_shape"]} aperture and camera motion'}[summary['filter']]
   run = ' '.join(summary['configs'] + summary.get('bindings', []))
@@ -150,12 +163,14 @@ def write_table(path: str, summary: dict) -> None:
            f'{what}, `{run}`, step {summary["step"]}, {summary["machine"]}. '
            f'Sharp test PSNR {summary["sharp_test"]["psnr"]:.2f} dB. PSNR in dB against the '
            f'ground truth, mean over test views (MC with N >= 64 on fewer views: see JSON).', '',
-           '| setting | parameters | blur px | ours | ' + ' | '.join(f'MC {n}' for n in mcs)
-           + ' | ours time / sharp |',
-           '|---|---|---:|---:|' + '---:|' * len(mcs) + '---:|']
+           '| setting | parameters | blur px | ours | '
+           + ''.join(f'ours, {k} parts | ' for k in parts)
+           + ' | '.join(f'MC {n}' for n in mcs) + ' | ours time / sharp |',
+           '|---|---|---:|---:|' + '---:|' * (len(parts) + len(mcs)) + '---:|']
   for e in summary['settings']:
     lines.append(f'| {e["setting"]} | {e["parameters"]} | {e["blur_px"]} | '
                  f'{e["ours"]["psnr"]:.2f} | '
+                 + ''.join(f'{e["exposure_parts"][k]["psnr"]:.2f} | ' for k in parts)
                  + ' | '.join(f'{e["monte_carlo"][n]["psnr"]:.2f}' for n in mcs)
                  + f' | {e["time_ratio_vs_sharp"]:.3f} |')
   cli.write_text_atomic(path, '\n'.join(lines) + '\n')
@@ -169,8 +184,11 @@ def write_plot(path: str, summary: dict) -> None:
     mc = e['monte_carlo']
     ax.plot([mc[n]['seconds_per_image'] for n in mc], [mc[n]['psnr'] for n in mc], 'o-',
             color=colour, alpha=0.6, label=f'{e["setting"]} MC')
-    ax.plot([e['ours']['seconds_per_image']], [e['ours']['psnr']], '*', color=colour,
-            markersize=12, label=f'{e["setting"]} ours')
+    ours = [e['ours']] + list(e.get('exposure_parts', {}).values())
+    ax.plot([o['seconds_per_image'] for o in ours], [o['psnr'] for o in ours], '*-',
+            color=colour, markersize=12,
+            label=f'{e["setting"]} ours' + (' (1, ' + ', '.join(map(str, e['exposure_parts']))
+                                             + ' parts)' if 'exposure_parts' in e else ''))
   ax.set_xscale('log')
   ax.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())  # Unlabelled minor ticks.
   ax.set_xlabel('seconds per image (log)')

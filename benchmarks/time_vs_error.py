@@ -19,6 +19,8 @@ setting, renders the test views with
   (c) a post-process: the sharp render blurred by splatting each pixel along its rendered depth's
       kernel (internal/depth_blur.py), timed with the sharp render it needs;
   (d) the same filtered training with the L2 loss instead of the filtered MLE loss;
+  (e) motion: ours with the exposure split into K parts (--motion_parts), each part rendered in
+      one evaluation with its own shorter blur: K evaluations per pixel;
 and scores each against the ground truth (PSNR, SSIM on 8-bit sRGB), timing it (median seconds
 per image, compilation excluded). `speedup_vs_mc_at_equal_psnr` is the Monte Carlo time needed to
 reach our PSNR (interpolated linearly in PSNR against log time on its curve of means over the
@@ -70,6 +72,9 @@ def parse_args() -> argparse.Namespace:
   parser.add_argument('--mc', default=None, help='Monte Carlo samples per pixel, e.g. 1,2,4')
   parser.add_argument('--views', type=int, default=None, help='test views scored (>= 2)')
   parser.add_argument('--name', default='time_vs_error')
+  parser.add_argument('--motion_parts', default='2,4',
+                      help='motion: also render with the exposure split into K parts, each in '
+                      'one evaluation (K evaluations per pixel); "" for none')
   parser.add_argument('--gin_bindings', action='append', default=[],
                       help='extra gin bindings for every model (e.g. a full-size data_dir)')
   for name, spec in FILTERS.items():
@@ -80,6 +85,7 @@ def parse_args() -> argparse.Namespace:
   args = parser.parse_args()
   args.mc = [int(n) for n in (args.mc or ('1,2,4,8,16,32,64' if args.quick
                                           else '1,2,4,8,16,32,64,128,256')).split(',')]
+  args.motion_parts = [int(k) for k in args.motion_parts.split(',') if k]
   args.views = args.views or (2 if args.quick else 4)
   if args.views < 2:
     parser.error('--views: needs at least 2 (the first view\'s time includes compilation)')
@@ -158,6 +164,8 @@ def benchmark_filter(name: str, args: argparse.Namespace) -> dict:
   chunk = config.render_chunk_size
   sharp_views = [split.rays(i) for i in range(args.views)]
   ours_fn = train_utils.make_render_fn(model, params)
+  parts_fns = {k: train_utils.make_exposure_parts_render_fn(model, params, k)
+               for k in (args.motion_parts if name == 'motion' else [])}
 
   per_setting = []
   for setting in settings:
@@ -171,6 +179,9 @@ def benchmark_filter(name: str, args: argparse.Namespace) -> dict:
              'monte_carlo': {}}
     if l2_fn is not None:
       entry['l2_loss'] = evaluation.time_and_score(l2_fn, views, gt, chunk)
+    if parts_fns:
+      entry['exposure_parts'] = {k: evaluation.time_and_score(fn, views, gt, chunk)
+                                 for k, fn in parts_fns.items()}
     for n in args.mc:
       mc_fn = train_utils.make_monte_carlo_render_fn(model, params, (kernel,), n, seed=n)
       entry['monte_carlo'][n] = evaluation.time_and_score(mc_fn, views, gt, chunk)
@@ -181,10 +192,16 @@ def benchmark_filter(name: str, args: argparse.Namespace) -> dict:
   means = {key: mean_over(per_setting, key) for key in METHOD_LABELS if key in per_setting[0]}
   means['monte_carlo'] = {n: mean_over([e['monte_carlo'] for e in per_setting], n)
                           for n in args.mc}
-  return {'configs': getattr(args, f'{name}_configs'), 'step': step, 'l2_step': l2_step,
-          'kernel': type(kernel).__name__, 'views': args.views,
-          'settings': per_setting, 'mean': means,
-          **speedup(means['ours'], means['monte_carlo'])}
+  result = {'configs': getattr(args, f'{name}_configs'), 'step': step, 'l2_step': l2_step,
+            'kernel': type(kernel).__name__, 'views': args.views,
+            'settings': per_setting, 'mean': means,
+            **speedup(means['ours'], means['monte_carlo'])}
+  if parts_fns:
+    means['exposure_parts'] = {k: mean_over([e['exposure_parts'] for e in per_setting], k)
+                               for k in parts_fns}
+    result['exposure_parts_speedup_vs_mc_at_equal_psnr'] = {
+        k: speedup(m, means['monte_carlo']) for k, m in means['exposure_parts'].items()}
+  return result
 
 
 def mean_over(entries: list[dict], key) -> dict:
@@ -214,12 +231,20 @@ def write_table(path: str, summary: dict) -> None:
         continue
       lines.append(f'| {label} | {means[key]["seconds_per_image"]:.3f} | '
                    f'{means[key]["psnr"]:.2f} | {means[key]["ssim"]:.4f} |')
+    for k, m in means.get('exposure_parts', {}).items():
+      lines.append(f'| ours, exposure in {k} parts ({k} evaluations) | '
+                   f'{m["seconds_per_image"]:.3f} | {m["psnr"]:.2f} | {m["ssim"]:.4f} |')
     for n, m in means['monte_carlo'].items():
       lines.append(f'| Monte Carlo N = {n} | {m["seconds_per_image"]:.3f} | {m["psnr"]:.2f} | '
                    f'{m["ssim"]:.4f} |')
     lines += ['', f'**speedup_vs_mc_at_equal_psnr: '
                   f'{"null" if ratio is None else f"{ratio:.1f}x"}**'
                   + (f' ({result["reason"]})' if result.get('reason') else ''), '',
+              *[f'speedup at equal PSNR, exposure in {k} parts: '
+                + (f'{r["speedup_vs_mc_at_equal_psnr"]:.1f}x' if r['speedup_vs_mc_at_equal_psnr']
+                   is not None else 'null') + (f' ({r["reason"]})' if r.get('reason') else '')
+                + '\n' for k, r in result.get('exposure_parts_speedup_vs_mc_at_equal_psnr',
+                                            {}).items()],
               '| setting | ours PSNR | speedup vs MC at equal PSNR |', '|---|---:|---:|']
     for e in result['settings']:
       r = e['speedup_vs_mc_at_equal_psnr']
@@ -246,6 +271,12 @@ def write_plot(path: str, summary: dict) -> None:
         continue
       ax.plot([means[key]['seconds_per_image']], [means[key]['psnr']], marker, color=colour,
               markersize=size, label=METHOD_LABELS[key], linestyle='none')
+    parts = means.get('exposure_parts', {})
+    if parts:
+      points = [means['ours']] + list(parts.values())
+      ax.plot([p['seconds_per_image'] for p in points], [p['psnr'] for p in points], '*--',
+              color='C4', markersize=10,
+              label='ours, exposure in 1, ' + ', '.join(map(str, parts)) + ' parts')
     ratio = result['speedup_vs_mc_at_equal_psnr']
     if ratio is not None:
       ax.axhline(means['ours']['psnr'], color='C3', lw=0.5, ls=':')

@@ -165,12 +165,8 @@ class MotionFilter(_SceneBoundFilter):
     return rays.replace(motion=jnp.zeros(rays.near.shape[:-1] + (6,), rays.near.dtype))
 
   def perturb(self, rng: jax.Array, rays: Rays) -> Rays:
-    s = jax.random.uniform(rng, rays.near.shape, minval=-0.5, maxval=0.5)
-    origins, directions, viewdirs = se3_blur.move_rays(
-        rays.origins, rays.directions, rays.cam_rotation, rays.motion, s)
-    rotation = rays.cam_rotation @ se3_blur.so3_exp(s * rays.motion[..., :3])
-    return rays.replace(origins=origins, directions=directions, viewdirs=viewdirs,
-                        cam_rotation=rotation)
+    return move_to_exposure_time(
+        rays, jax.random.uniform(rng, rays.near.shape, minval=-0.5, maxval=0.5))
 
   def covariance(self, rays: Rays, t_mean: jax.Array, t_var: jax.Array,
                  means: jax.Array) -> jax.Array:
@@ -186,6 +182,30 @@ class MotionFilter(_SceneBoundFilter):
                                self.translation_scale * self.world_scale)
     rows, cols = jnp.triu_indices(6)
     return e[..., rows] * e[..., cols]
+
+
+def move_to_exposure_time(rays: Rays, s: jax.Array) -> Rays:
+  """Chief rays cast from the camera at exposure time s [..., 1] (T0 exp(s xi^), exact), its
+  rotation with them; the twist they carry is kept."""
+  origins, directions, viewdirs = se3_blur.move_rays(
+      rays.origins, rays.directions, rays.cam_rotation, rays.motion, s)
+  rotation = rays.cam_rotation @ se3_blur.so3_exp(s * rays.motion[..., :3])
+  return rays.replace(origins=origins, directions=directions, viewdirs=viewdirs,
+                      cam_rotation=rotation)
+
+
+def exposure_part(rays: Rays, index: jax.Array, num_parts: int) -> Rays:
+  """The `index`-th of `num_parts` equal parts of the exposure, as rays a filtered model renders.
+
+  Exposure times s in part k are s_k + u / K, s_k = (k + 1/2) / K - 1/2, u in [-1/2, 1/2], and
+  T0 exp((s_k + u / K) xi^) = [T0 exp(s_k xi^)] exp(u (xi / K)^) (exponentials of one twist
+  commute): the part is an exposure of its own, from the camera at s_k with the twist xi / K.
+  The mean of the K parts' blurs is the whole exposure's blur, exactly; each part blurs 1 / K
+  as far. Rays carry `motion` [..., 6] (camera frame); index is a scalar (may be traced).
+  """
+  s_centre = (index + 0.5) / num_parts - 0.5
+  moved = move_to_exposure_time(rays, jnp.full(rays.near.shape, s_centre, rays.near.dtype))
+  return moved.replace(motion=rays.motion / num_parts)
 
 
 def _random_vector(rng: jax.Array, lead: tuple, scale: float) -> jax.Array:

@@ -5,6 +5,7 @@ are split along it, parameters and optimiser state are replicated, and XLA inser
 all-reduce. Multi-host runs use the same code after `jax.distributed.initialize()`.
 """
 
+import functools
 from typing import Any, Callable
 
 import flax
@@ -208,13 +209,38 @@ def make_render_fn(model: models.Model, params) -> Callable[[camera_utils.Rays],
   """Deterministic rendering of a chunk of rays, one evaluation per pixel: NeRF-level rgb,
   depth and acc. Filter parameters are read from the rays; rays that carry none for a filter
   are rendered with its identity (sharp) parameters."""
+  return jax.jit(functools.partial(_render_once, model, params))
+
+
+def _render_once(model: models.Model, params, rays: camera_utils.Rays) -> dict:
+  for f in model.filters:
+    if getattr(rays, f.field) is None:  # Static: decided when tracing.
+      rays = f.identity_params(rays)
+  out = model.apply({'params': params}, None, rays, 1.0)[-1]
+  return {k: out[k] for k in ('rgb', 'depth', 'acc')}
+
+
+def make_exposure_parts_render_fn(
+    model: models.Model, params, num_parts: int) -> Callable[[camera_utils.Rays], dict]:
+  """Motion blur in `num_parts` evaluations per pixel: the exposure split into equal parts
+  (`filters.exposure_part`), each rendered in one evaluation with its own, 1 / K as long, blur,
+  and averaged in linear RGB (depth and acc too). K = 1 is `make_render_fn`; as K grows it
+  tends to Monte Carlo over the exposure with K strata, each stratum pre-blurred by the model.
+  Rays must carry `motion`; the model must have a motion filter."""
+  if not any(isinstance(f, filters_lib.MotionFilter) for f in model.filters):
+    raise errors.FilteredNerfError(
+        'exposure parts: the model has no MotionFilter (Model.filters = '
+        f'{[type(f).__name__ for f in model.filters]})')
+  if num_parts < 1:
+    raise errors.FilteredNerfError(f'exposure parts: need at least 1, got {num_parts}')
+
   @jax.jit
+  def one_part(rays, index):
+    return _render_once(model, params, filters_lib.exposure_part(rays, index, num_parts))
+
   def render_fn(rays):
-    for f in model.filters:
-      if getattr(rays, f.field) is None:  # Static: decided when tracing.
-        rays = f.identity_params(rays)
-    out = model.apply({'params': params}, None, rays, 1.0)[-1]
-    return {k: out[k] for k in ('rgb', 'depth', 'acc')}
+    outs = [one_part(rays, jnp.float32(k)) for k in range(num_parts)]
+    return jax.tree_util.tree_map(lambda *xs: sum(xs) / num_parts, *outs)
   return render_fn
 
 

@@ -137,6 +137,10 @@ BAD_INPUTS = {
         'render.py', ('--aperture', 'largest aperture'), flags=('--sweep', 'aperture')),
     'negative --mc_samples': BadInput('render.py', ('--mc_samples', '-4'),
                                       flags=('--mc_samples', '-4')),
+    '--exposure_parts without --motion': BadInput(
+        'render.py', ('--exposure_parts', 'needs --motion'), flags=('--exposure_parts', '4')),
+    'zero --exposure_parts': BadInput('render.py', ('--exposure_parts', 'must be >= 1'),
+                                      flags=('--exposure_parts', '0')),
     'zero --n_frames': BadInput('render.py', ('--n_frames', 'must be positive'),
                                 flags=('--path', 'orbit', '--n_frames', '0')),
     'zero --fps': BadInput('render.py', ('--fps', 'must be positive'), flags=('--fps', '0')),

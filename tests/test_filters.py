@@ -147,6 +147,49 @@ def test_motion_covariance_of_a_filter_matches_traced_exposures(motion):
   assert np.mean(np.square(along @ d)) > 0.5 * np.trace(empirical)  # What is left out.
 
 
+@pytest.mark.parametrize('num_parts', [1, 3, 4])
+def test_exposure_parts_are_exposures_that_tile_the_whole_one(num_parts):
+  # Part k at its own time u is the whole exposure at s_k + u / K (exact exponentials).
+  xi = np.float32([0.03, -0.05, 0.04, 0.2, -0.1, 0.25])
+  rays = _rays(3).replace(motion=np.tile(xi, (3, 1)))
+  u = jnp.full((3, 1), 0.37)
+  for k in range(num_parts):
+    part = filters.exposure_part(rays, jnp.float32(k), num_parts)
+    np.testing.assert_allclose(part.motion, rays.motion / num_parts, rtol=1e-6)
+    s_centre = (k + 0.5) / num_parts - 0.5
+    assert -0.5 < s_centre < 0.5
+    via_part = filters.move_to_exposure_time(part, u)
+    whole = filters.move_to_exposure_time(rays, s_centre + u / num_parts)
+    for field in ('origins', 'directions', 'viewdirs', 'cam_rotation'):
+      np.testing.assert_allclose(getattr(via_part, field), getattr(whole, field), atol=2e-6)
+
+
+def test_exposure_parts_render_one_part_as_one_evaluation_and_many_as_sharp_poses(motion):
+  rays = _rays(32).replace(motion=np.tile(np.float32([0.0, 0.0, 0.0, 0.3, 0.1, 0.0]), (32, 1)))
+  model = models.Model(num_prop_samples=8, num_nerf_samples=4, filters=(motion,))
+  params = model.init(jax.random.PRNGKey(0), None, motion.identity_params(rays), 1.0)['params']
+  one_eval = train_utils.make_render_fn(model, params)(rays)['rgb']
+  one_part = train_utils.make_exposure_parts_render_fn(model, params, 1)(rays)['rgb']
+  np.testing.assert_allclose(one_part, one_eval, atol=1e-6)
+  # Many parts: each blurs almost nothing, so the mean tends to the mean of sharp renders
+  # at the parts' centres (a stratified Monte Carlo over the exposure).
+  k = 32
+  sharp_fn = train_utils.make_render_fn(model, params)
+  centres = [motion.identity_params(filters.move_to_exposure_time(
+      rays, jnp.full((32, 1), (i + 0.5) / k - 0.5))) for i in range(k)]
+  stratified = sum(np.asarray(sharp_fn(r)['rgb']) for r in centres) / k
+  many = train_utils.make_exposure_parts_render_fn(model, params, k)(rays)['rgb']
+  error = lambda x: np.abs(np.asarray(x) - stratified).max()
+  assert error(many) < 0.1 * error(one_eval), (error(many), error(one_eval))
+
+
+def test_exposure_parts_need_a_motion_filter(lens):
+  from internal import errors
+  model = models.Model(num_prop_samples=8, num_nerf_samples=4, filters=(lens,))
+  with pytest.raises(errors.FilteredNerfError, match='MotionFilter'):
+    train_utils.make_exposure_parts_render_fn(model, {}, 2)
+
+
 def test_motion_features_are_blind_to_the_twist_sign(motion):
   xi = np.float32([[0.01, -0.02, 0.015, 0.05, 0.02, -0.03]])
   rays = _rays(1)

@@ -12,6 +12,7 @@ import subprocess
 import sys
 import time
 
+import cv2
 import jax
 import numpy as np
 import pytest
@@ -191,6 +192,21 @@ def test_eval_and_render_commands_write_their_outputs(blender_scene, tmp_path):
   assert files == ['000.png', '001.png', '002.png', '003.png', 'timing.json', 'video.mp4']
   timing = json.loads((tmp_path / 'orbit' / 'timing.json').read_text())
   assert timing['seconds_per_image'] > 0 and timing['rays_per_second'] > 0
+
+
+def test_render_splits_a_motion_exposure_into_parts(blender_scene, tmp_path):
+  import render as render_command
+  run_dir = tmp_path / 'run'
+  args = _args(blender_scene, str(run_dir), 'Config.max_steps = 10',
+               'Model.filters = (@MotionFilter(),)')
+  train.main(args)
+  motion = ['--split', 'test', '--motion', '0.02,0,0.03,0.2,0.1,0']
+  render_command.main(args + motion + ['--out', str(tmp_path / 'one')])
+  render_command.main(args + motion + ['--exposure_parts', '3', '--out', str(tmp_path / 'parts')])
+  timing = json.loads((tmp_path / 'parts' / 'timing.json').read_text())
+  assert timing['exposure_parts'] == 3 and timing['evaluations_per_pixel'] == 3
+  one, parts = (cv2.imread(str(tmp_path / d / '000.png')) for d in ('one', 'parts'))
+  assert one.shape == parts.shape and np.any(one != parts)
 
 
 def _complete_steps(run_dir) -> list[int]:
