@@ -213,6 +213,7 @@ def make_render_fn(model: models.Model, params) -> Callable[[camera_utils.Rays],
 
 
 def _render_once(model: models.Model, params, rays: camera_utils.Rays) -> dict:
+  """One evaluation per ray (filters without parameters on the rays at their identity)."""
   for f in model.filters:
     if getattr(rays, f.field) is None:  # Static: decided when tracing.
       rays = f.identity_params(rays)
