@@ -12,7 +12,8 @@ through the same model's sharp mode, and scores both against the ground truth (P
 8-bit sRGB). Sharp renders of the same views are timed in the same run, for the one-evaluation /
 sharp time ratio. With --parts K,.. (motion) also (c) the exposure split into K parts, each
 rendered in one evaluation (train_utils.make_exposure_parts_render_fn). Writes
-results/<name>.json, .md and .png (PSNR against seconds per image).
+results/<name>.json, .md and .png (PSNR against seconds per image), and <name>_views.png: each
+setting's first test view, ground truth beside every method (Monte Carlo up to N = 16).
 """
 
 import argparse
@@ -31,6 +32,8 @@ from internal import configs
 from internal import datasets
 from internal import evaluation
 from internal import filters
+from internal import image
+from internal import models
 from internal import train_utils
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -68,7 +71,7 @@ def main() -> None:
   if parts and args.filter == 'lens':
     raise SystemExit('--parts: splits a motion exposure; give --filter motion or both')
   parts_fns = {k: train_utils.make_exposure_parts_render_fn(model, params, k) for k in parts}
-  results = []
+  results, figure_rows = [], []
   for setting in settings:
     gt = datasets.load_ground_truth(config.data_dir, setting, len(base_views), config.background)
     views = [with_setting(v, setting, split) for v in base_views]
@@ -91,6 +94,12 @@ def main() -> None:
       entry['monte_carlo'][n]['ours_psnr_same_views'] = evaluation.time_and_score(
           sharp_fn, views[:k], gt[:k], chunk)['psnr']
     results.append(entry)
+    figure_rows.append(first_view_row(
+        setting['name'], views[0], gt[0], chunk,
+        [('ours', sharp_fn)] + [(f'{k} parts', fn) for k, fn in parts_fns.items()]
+        + [(f'MC {n}', train_utils.make_monte_carlo_render_fn(model, params, kernels, n,
+                                                              seed=n))
+           for n in [int(x) for x in args.mc.split(',')] if n <= 16]))
     print(json.dumps(entry))
 
   summary = {'name': args.name, 'configs': args.gin_configs, 'bindings': args.gin_bindings,
@@ -105,6 +114,21 @@ def main() -> None:
   cli.write_text_atomic(stem + '.json', json.dumps(summary, indent=2))
   write_table(stem + '.md', summary)
   write_plot(stem + '.png', summary)
+  frames, labels = zip(*[tile for row in figure_rows for tile in row])
+  render_command.write_png(stem + '_views.png', render_command.contact_sheet(
+      list(frames), list(labels), columns=len(figure_rows[0])))
+
+
+def first_view_row(setting: str, rays, reference: np.ndarray, chunk: int,
+                   methods: list) -> list[tuple[np.ndarray, str]]:
+  """The setting's first test view: ground truth, then each (label, render_fn) of `methods`,
+  as 8-bit sRGB tiles labelled with their PSNR on this view."""
+  truth = image.quantize_srgb(reference)
+  row = [(truth, f'{setting}: ground truth')]
+  for label, fn in methods:
+    tile = image.quantize_srgb(models.render_image(fn, rays, chunk)['rgb'])
+    row.append((tile, f'{label} {image.psnr(tile, truth):.2f} dB'))
+  return row
 
 
 def filter_kernels(model, which: str) -> tuple:
