@@ -148,7 +148,7 @@ def main(argv: list[str]) -> None:
                            'blur in one evaluation; --mc_samples N renders the Monte Carlo '
                            'baseline')
   if args.exposure_parts > 1:
-    if motion not in model.filters:
+    if model_filter(model, filters.MotionFilter) is None:
       raise cli.flag_error('--exposure_parts', 'this model was trained without a MotionFilter '
                            '(see configs/motion.gin)')
     render_fn = train_utils.make_exposure_parts_render_fn(model, params, args.exposure_parts)

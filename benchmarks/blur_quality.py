@@ -33,7 +33,6 @@ from internal import datasets
 from internal import evaluation
 from internal import filters
 from internal import image
-from internal import models
 from internal import train_utils
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -70,12 +69,18 @@ def main() -> None:
   parts = [int(k) for k in args.parts.split(',') if k]
   if parts and args.filter == 'lens':
     raise SystemExit('--parts: splits a motion exposure; give --filter motion or both')
+  # Built once: each make_*_fn jit-compiles its own function.
   parts_fns = {k: train_utils.make_exposure_parts_render_fn(model, params, k) for k in parts}
+  mc_fns = {n: train_utils.make_monte_carlo_render_fn(model, params, kernels, n, seed=n)
+            for n in (int(x) for x in args.mc.split(','))}
   results, figure_rows = [], []
   for setting in settings:
     gt = datasets.load_ground_truth(config.data_dir, setting, len(base_views), config.background)
     views = [with_setting(v, setting, split) for v in base_views]
-    one = evaluation.time_and_score(sharp_fn, views, gt, chunk)
+    rendered = {}  # Method label -> the linear RGB of each view scored, for the figure.
+    score = lambda label, fn, k=len(views): evaluation.time_and_score(
+        fn, views[:k], gt[:k], chunk, renders=rendered.setdefault(label, []))
+    one = score('ours', sharp_fn)
     # Side by side, same run.
     sharp_again = evaluation.time_and_score(sharp_fn, sharp_views, split.images, chunk)
     entry = {'setting': setting['name'], 'parameters': parameters(setting),
@@ -83,23 +88,17 @@ def main() -> None:
              'time_ratio_vs_sharp': one['seconds_per_image'] / sharp_again['seconds_per_image'],
              'monte_carlo': {}}
     if parts_fns:
-      entry['exposure_parts'] = {k: evaluation.time_and_score(fn, views, gt, chunk)
-                                 for k, fn in parts_fns.items()}
-    for n in [int(x) for x in args.mc.split(',')]:
+      entry['exposure_parts'] = {k: score(f'{k} parts', fn) for k, fn in parts_fns.items()}
+    for n, mc_fn in mc_fns.items():
       k = len(views) if n < 64 else args.mc_large_views
-      mc_fn = train_utils.make_monte_carlo_render_fn(model, params, kernels, n, seed=n)
-      entry['monte_carlo'][n] = dict(
-          evaluation.time_and_score(mc_fn, views[:k], gt[:k], chunk), views=k)
+      entry['monte_carlo'][n] = dict(score(f'MC {n}', mc_fn, k), views=k)
       # Ours on the same views, for a like-for-like comparison where fewer views were scored.
-      entry['monte_carlo'][n]['ours_psnr_same_views'] = evaluation.time_and_score(
-          sharp_fn, views[:k], gt[:k], chunk)['psnr']
+      entry['monte_carlo'][n]['ours_psnr_same_views'] = one['psnr'] if k == len(views) else (
+          evaluation.time_and_score(sharp_fn, views[:k], gt[:k], chunk)['psnr'])
     results.append(entry)
-    figure_rows.append(first_view_row(
-        setting['name'], views[0], gt[0], chunk,
-        [('ours', sharp_fn)] + [(f'{k} parts', fn) for k, fn in parts_fns.items()]
-        + [(f'MC {n}', train_utils.make_monte_carlo_render_fn(model, params, kernels, n,
-                                                              seed=n))
-           for n in [int(x) for x in args.mc.split(',')] if n <= 16]))
+    figure_rows.append(first_view_row(setting['name'], gt[0], {
+        label: images[0] for label, images in rendered.items()
+        if not label.startswith('MC ') or int(label[3:]) <= 16}))
     print(json.dumps(entry))
 
   summary = {'name': args.name, 'configs': args.gin_configs, 'bindings': args.gin_bindings,
@@ -119,14 +118,14 @@ def main() -> None:
       list(frames), list(labels), columns=len(figure_rows[0])))
 
 
-def first_view_row(setting: str, rays, reference: np.ndarray, chunk: int,
-                   methods: list) -> list[tuple[np.ndarray, str]]:
-  """The setting's first test view: ground truth, then each (label, render_fn) of `methods`,
-  as 8-bit sRGB tiles labelled with their PSNR on this view."""
+def first_view_row(setting: str, reference: np.ndarray,
+                   renders: dict[str, np.ndarray]) -> list[tuple[np.ndarray, str]]:
+  """A setting's first test view: the ground truth, then each method's scored render (label ->
+  linear RGB [H, W, 3]), as 8-bit sRGB tiles labelled with their PSNR on this view."""
   truth = image.quantize_srgb(reference)
   row = [(truth, f'{setting}: ground truth')]
-  for label, fn in methods:
-    tile = image.quantize_srgb(models.render_image(fn, rays, chunk)['rgb'])
+  for label, rgb in renders.items():
+    tile = image.quantize_srgb(rgb)
     row.append((tile, f'{label} {image.psnr(tile, truth):.2f} dB'))
   return row
 

@@ -192,13 +192,14 @@ def benchmark_filter(name: str, args: argparse.Namespace) -> dict:
   means = {key: mean_over(per_setting, key) for key in METHOD_LABELS if key in per_setting[0]}
   means['monte_carlo'] = {n: mean_over([e['monte_carlo'] for e in per_setting], n)
                           for n in args.mc}
+  if parts_fns:
+    means['exposure_parts'] = {k: mean_over([e['exposure_parts'] for e in per_setting], k)
+                               for k in parts_fns}
   result = {'configs': getattr(args, f'{name}_configs'), 'step': step, 'l2_step': l2_step,
             'kernel': type(kernel).__name__, 'views': args.views,
             'settings': per_setting, 'mean': means,
             **speedup(means['ours'], means['monte_carlo'])}
   if parts_fns:
-    means['exposure_parts'] = {k: mean_over([e['exposure_parts'] for e in per_setting], k)
-                               for k in parts_fns}
     result['exposure_parts_speedup_vs_mc_at_equal_psnr'] = {
         k: speedup(m, means['monte_carlo']) for k, m in means['exposure_parts'].items()}
   return result
@@ -239,13 +240,13 @@ def write_table(path: str, summary: dict) -> None:
                    f'{m["ssim"]:.4f} |')
     lines += ['', f'**speedup_vs_mc_at_equal_psnr: '
                   f'{"null" if ratio is None else f"{ratio:.1f}x"}**'
-                  + (f' ({result["reason"]})' if result.get('reason') else ''), '',
-              *[f'speedup at equal PSNR, exposure in {k} parts: '
-                + (f'{r["speedup_vs_mc_at_equal_psnr"]:.1f}x' if r['speedup_vs_mc_at_equal_psnr']
-                   is not None else 'null') + (f' ({r["reason"]})' if r.get('reason') else '')
-                + '\n' for k, r in result.get('exposure_parts_speedup_vs_mc_at_equal_psnr',
-                                            {}).items()],
-              '| setting | ours PSNR | speedup vs MC at equal PSNR |', '|---|---:|---:|']
+                  + (f' ({result["reason"]})' if result.get('reason') else ''), '']
+    for k, r in result.get('exposure_parts_speedup_vs_mc_at_equal_psnr', {}).items():
+      ratio_k = r['speedup_vs_mc_at_equal_psnr']
+      lines += [f'speedup at equal PSNR, exposure in {k} parts: '
+                + ('null' if ratio_k is None else f'{ratio_k:.1f}x')
+                + (f' ({r["reason"]})' if r.get('reason') else ''), '']
+    lines += ['| setting | ours PSNR | speedup vs MC at equal PSNR |', '|---|---:|---:|']
     for e in result['settings']:
       r = e['speedup_vs_mc_at_equal_psnr']
       lines.append(f'| {e["setting"]} ({e["parameters"]}) | {e["ours"]["psnr"]:.2f} | '

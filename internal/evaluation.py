@@ -46,7 +46,8 @@ def score_images(names, renders, references) -> dict:
 def time_and_score(
     render_fn: Callable[[camera_utils.Rays], dict], views: list[camera_utils.Rays],
     references: list[np.ndarray], chunk_size: int,
-    finish: Callable[[dict, int], np.ndarray] | None = None) -> dict[str, float]:
+    finish: Callable[[dict, int], np.ndarray] | None = None,
+    renders: list | None = None) -> dict[str, float]:
   """Renders views, scores them against references and times them.
 
   Args:
@@ -56,6 +57,8 @@ def time_and_score(
     chunk_size: rays per render_fn call.
     finish: optional post-process (rendering, view index) -> linear RGB [H, W, 3], timed as
       part of the render; by default the rendering's 'rgb'.
+    renders: if given, each view's scored linear RGB [H, W, 3] is appended to it (for figures
+      of exactly what was scored).
 
   Returns:
     Mean 'psnr' and 'ssim' over the views, and the median 'seconds_per_image' over the views
@@ -68,6 +71,8 @@ def time_and_score(
     rgb = out['rgb'] if finish is None else finish(out, index)
     seconds.append(time.perf_counter() - start)
     metrics.append(image_metrics(rgb, reference))
+    if renders is not None:
+      renders.append(np.asarray(rgb))
   return {'psnr': float(np.mean([m['psnr'] for m in metrics])),
           'ssim': float(np.mean([m['ssim'] for m in metrics])),
           'seconds_per_image': float(np.median(seconds[1:] or seconds))}

@@ -1,4 +1,5 @@
-"""Region masks and regional PSNR of internal/evaluation.py (used by benchmarks/edge_error.py)."""
+"""Region masks and regional PSNR of internal/evaluation.py (used by benchmarks/edge_error.py), and
+the renders time_and_score hands back (used for figures of what was scored)."""
 
 import numpy as np
 import pytest
@@ -40,3 +41,22 @@ def test_masked_psnr_matches_the_image_psnr_and_a_brute_force_subset():
   expected = -10 * np.log10(np.mean((a - b) ** 2))
   assert evaluation.masked_psnr(rendered, reference, mask) == pytest.approx(expected)
   assert np.isnan(evaluation.masked_psnr(rendered, reference, np.zeros_like(mask)))
+
+
+def test_time_and_score_hands_back_exactly_the_images_it_scored():
+  from internal import camera_utils
+  rng = np.random.default_rng(0)
+  def view():
+    leaf = lambda d: rng.uniform(size=(4, 5, d)).astype(np.float32)
+    return camera_utils.Rays(origins=leaf(3), directions=leaf(3), viewdirs=leaf(3),
+                             radii=leaf(1), near=leaf(1), far=leaf(1))
+  views = [view() for _ in range(3)]
+  references = [rng.uniform(size=(4, 5, 3)) for _ in range(3)]
+  render_fn = lambda rays: {'rgb': rays.origins * 0.5}
+  renders = []
+  scores = evaluation.time_and_score(render_fn, views, references, chunk_size=7, renders=renders)
+  assert len(renders) == 3
+  for rgb, rays in zip(renders, views):
+    np.testing.assert_allclose(rgb, np.asarray(rays.origins) * 0.5)
+  expected = np.mean([evaluation.image_metrics(r, g)['psnr'] for r, g in zip(renders, references)])
+  np.testing.assert_allclose(scores['psnr'], expected)

@@ -149,19 +149,26 @@ def test_motion_covariance_of_a_filter_matches_traced_exposures(motion):
 
 @pytest.mark.parametrize('num_parts', [1, 3, 4])
 def test_exposure_parts_are_exposures_that_tile_the_whole_one(num_parts):
-  # Part k at its own time u is the whole exposure at s_k + u / K (exact exponentials).
+  # Each part carries xi / K, the parts meet end to end (part k at u = +1/2 is part k + 1 at
+  # u = -1/2), and the first starts and the last ends where the whole exposure does: together
+  # they are the whole exposure, with exact exponentials.
   xi = np.float32([0.03, -0.05, 0.04, 0.2, -0.1, 0.25])
   rays = _rays(3).replace(motion=np.tile(xi, (3, 1)))
-  u = jnp.full((3, 1), 0.37)
+  at = lambda r, u: filters.move_to_exposure_time(r, jnp.full((3, 1), u))
+  part = lambda k: filters.exposure_part(rays, jnp.float32(k), num_parts)
+  fields = ('origins', 'directions', 'viewdirs', 'cam_rotation')
+  def assert_same(a, b):
+    for field in fields:
+      np.testing.assert_allclose(getattr(a, field), getattr(b, field), atol=2e-6)
   for k in range(num_parts):
-    part = filters.exposure_part(rays, jnp.float32(k), num_parts)
-    np.testing.assert_allclose(part.motion, rays.motion / num_parts, rtol=1e-6)
-    s_centre = (k + 0.5) / num_parts - 0.5
-    assert -0.5 < s_centre < 0.5
-    via_part = filters.move_to_exposure_time(part, u)
-    whole = filters.move_to_exposure_time(rays, s_centre + u / num_parts)
-    for field in ('origins', 'directions', 'viewdirs', 'cam_rotation'):
-      np.testing.assert_allclose(getattr(via_part, field), getattr(whole, field), atol=2e-6)
+    np.testing.assert_allclose(part(k).motion, rays.motion / num_parts, rtol=1e-6)
+    if k + 1 < num_parts:
+      assert_same(at(part(k), 0.5), at(part(k + 1), -0.5))
+  assert_same(at(part(0), -0.5), at(rays, -0.5))
+  assert_same(at(part(num_parts - 1), 0.5), at(rays, 0.5))
+  # Inside a part, too: part k at u is the whole exposure at s_k + u / K.
+  s_k = (num_parts - 0.5) / num_parts - 0.5
+  assert_same(at(part(num_parts - 1), 0.37), at(rays, s_k + 0.37 / num_parts))
 
 
 def test_exposure_parts_render_one_part_as_one_evaluation_and_many_as_sharp_poses(motion):
