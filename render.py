@@ -8,6 +8,8 @@ camera motion blur.
   python render.py --gin_configs=configs/dof.gin --sweep focus --aperture 0.15 --out renders/sweep
   python render.py --gin_configs=configs/dof.gin --path orbit --n_frames 60 --out renders/orbit
   python render.py --gin_configs=configs/motion.gin --motion 0,0,0,0.16,0.1,0.2 --out renders/mb
+  python render.py --gin_configs=configs/motion.gin --sweep motion --motion 0,0,0,0.16,0.1,0.2 \\
+      --out renders/sweep_motion
 
 Focus depth F (depth of the in-focus plane along the optical axis) and aperture A (Gaussian: the
 per-axis standard deviation of the lens point; disk: the lens radius) are in the dataset's own
@@ -31,11 +33,12 @@ import os
 import platform
 import sys
 import time
-from typing import Callable
+from typing import Callable, NamedTuple
 
 import cv2
 import jax
 import numpy as np
+import tqdm
 
 from internal import camera_utils
 from internal import cli
@@ -76,8 +79,9 @@ def parse_args(argv: list[str]) -> argparse.Namespace:
                       help='with --motion: split the exposure into K equal parts, each rendered '
                       'in one evaluation with its part of the motion, and average them (K '
                       'evaluations per pixel; sharper occluder edges on long streaks)')
-  parser.add_argument('--sweep', choices=['focus', 'aperture'], default=None,
-                      help='render the first view over a range of focus depths or apertures')
+  parser.add_argument('--sweep', choices=['focus', 'aperture', 'motion'], default=None,
+                      help='render the first view over a range of focus depths, apertures, or '
+                      'exposure lengths (motion: the twist scaled from 0 to --motion)')
   parser.add_argument('--seed', type=int, default=0, help='seed of the Monte Carlo lens samples')
   parser.add_argument('--out', required=True, help='output folder')
   args = parser.parse_args(argv)
@@ -103,6 +107,9 @@ def parse_args(argv: list[str]) -> argparse.Namespace:
   if args.sweep == 'aperture' and args.aperture <= 0:
     raise cli.flag_error('--aperture', 'an aperture sweep needs the largest aperture (> 0)')
   args.twist = parse_twist(args.motion)
+  if args.sweep == 'motion' and not np.any(args.twist):
+    raise cli.flag_error('--motion',
+                         "a motion sweep needs the longest exposure's twist (not zero)")
   return args
 
 
@@ -134,9 +141,9 @@ def main(argv: list[str]) -> None:
 
   sharp_fn = train_utils.make_render_fn(model, params)
   focus = resolve_focus(args, split, views[0], sharp_fn, config.render_chunk_size)
-  settings = lens_settings(args, split, focus)
+  settings = frame_settings(args, split, focus)
   kernels = (((motion, '--motion'),) if np.any(args.twist) else ()) + (
-      ((lens, '--aperture'),) if any(a > 0 for _, a in settings) else ())
+      ((lens, '--aperture'),) if any(s.aperture > 0 for s in settings) else ())
   render_fn = sharp_fn
   if kernels and args.mc_samples:
     render_fn = train_utils.make_monte_carlo_render_fn(
@@ -153,11 +160,11 @@ def main(argv: list[str]) -> None:
                            '(see configs/motion.gin)')
     render_fn = train_utils.make_exposure_parts_render_fn(model, params, args.exposure_parts)
 
-  jobs = [with_motion(with_lens(rays, f, a, split), args.twist, split)
-          for f, a in settings for rays in views]
+  jobs = [with_motion(with_lens(rays, s.focus, s.aperture, split), s.twist, split)
+          for s in settings for rays in views]
   frames, timing = render_all(render_fn, jobs, config.render_chunk_size)
-  timing.update(focus=settings[0][0] if len(settings) == 1 else None,
-                aperture=settings[0][1] if len(settings) == 1 else None,
+  timing.update(focus=settings[0].focus if len(settings) == 1 else None,
+                aperture=settings[0].aperture if len(settings) == 1 else None,
                 aperture_shape=lens.aperture_shape, motion=args.twist.tolist(),
                 mc_samples=args.mc_samples, exposure_parts=args.exposure_parts,
                 evaluations_per_pixel=(max(1, args.mc_samples) * args.exposure_parts
@@ -168,7 +175,7 @@ def main(argv: list[str]) -> None:
   if args.path or args.sweep:
     write_mp4(os.path.join(args.out, 'video.mp4'), frames, args.fps)
   if args.sweep:
-    labels = [f'F={f:.2f} A={a:.3f}' for f, a in settings]
+    labels = [s.label for s in settings]
     write_png(os.path.join(args.out, 'contact_sheet.png'), contact_sheet(frames, labels))
   cli.write_text_atomic(os.path.join(args.out, 'timing.json'), json.dumps(timing, indent=2) + '\n')
   print(f'{len(frames)} frames -> {args.out} ({timing["seconds_per_image"]:.3f} s/image)')
@@ -216,15 +223,29 @@ def resolve_focus(args, split: datasets.SceneSplit, first_view: camera_utils.Ray
   return depth / split.world_scale
 
 
-def lens_settings(args, split: datasets.SceneSplit, focus: float) -> list[tuple[float, float]]:
-  """The (F, A) of each frame, dataset units."""
+class FrameSetting(NamedTuple):
+  """One frame's filter settings, dataset units: focus F, aperture A, twist per exposure [6]."""
+  focus: float
+  aperture: float
+  twist: np.ndarray
+  label: str
+
+
+def frame_settings(args, split: datasets.SceneSplit, focus: float) -> list[FrameSetting]:
+  """The settings of each frame: one, or a sweep's (--sweep focus / aperture / motion)."""
   if args.sweep == 'focus':
     near, far = split.near / split.world_scale, split.far / split.world_scale
     # Even steps in disparity, where the blur changes evenly.
-    return [(1 / d, args.aperture) for d in np.linspace(1 / near, 1 / far, args.n_frames)]
-  if args.sweep == 'aperture':
-    return [(focus, a) for a in np.linspace(0, args.aperture, args.n_frames)]
-  return [(focus, args.aperture)]
+    lens = [(1 / d, args.aperture) for d in np.linspace(1 / near, 1 / far, args.n_frames)]
+  elif args.sweep == 'aperture':
+    lens = [(focus, a) for a in np.linspace(0, args.aperture, args.n_frames)]
+  elif args.sweep == 'motion':
+    # Longer exposures of the same camera motion: the twist per exposure grows linearly.
+    return [FrameSetting(focus, args.aperture, np.float32(t) * args.twist, f'exposure x{t:.2f}')
+            for t in np.linspace(0, 1, args.n_frames)]
+  else:
+    lens = [(focus, args.aperture)]
+  return [FrameSetting(float(f), float(a), args.twist, f'F={f:.2f} A={a:.3f}') for f, a in lens]
 
 
 def with_lens(rays: camera_utils.Rays, focus: float, aperture: float,
@@ -253,7 +274,7 @@ def render_all(render_fn: Callable, views: list[camera_utils.Rays],
                chunk_size: int) -> tuple[list[np.ndarray], dict]:
   """Renders every view to uint8 sRGB, timing each; the first call's excess is compilation."""
   frames, seconds = [], []
-  for rays in views:
+  for rays in tqdm.tqdm(views, desc='render', unit='image', dynamic_ncols=True, disable=None):
     start = time.perf_counter()
     out = models.render_image(render_fn, rays, chunk_size)
     seconds.append(time.perf_counter() - start)

@@ -135,6 +135,8 @@ BAD_INPUTS = {
                                   flags=('--sweep', 'zoom')),
     'aperture sweep without an aperture': BadInput(
         'render.py', ('--aperture', 'largest aperture'), flags=('--sweep', 'aperture')),
+    'motion sweep without a motion': BadInput(
+        'render.py', ('--motion', "longest exposure's twist"), flags=('--sweep', 'motion')),
     'negative --mc_samples': BadInput('render.py', ('--mc_samples', '-4'),
                                       flags=('--mc_samples', '-4')),
     '--exposure_parts without --motion': BadInput(

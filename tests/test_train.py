@@ -207,6 +207,20 @@ def test_render_splits_a_motion_exposure_into_parts(blender_scene, tmp_path):
   assert timing['exposure_parts'] == 3 and timing['evaluations_per_pixel'] == 3
   one, parts = (cv2.imread(str(tmp_path / d / '000.png')) for d in ('one', 'parts'))
   assert one.shape == parts.shape and np.any(one != parts)
+  # A motion sweep: the same twist scaled from 0 (a sharp frame) to 1 (the one-evaluation
+  # render above); the frames' distance from the sharp one grows with the exposure.
+  render_command.main(args + ['--split', 'test', '--out', str(tmp_path / 'sharp')])
+  render_command.main(args + motion + ['--sweep', 'motion', '--n_frames', '3',
+                                       '--out', str(tmp_path / 'sweep')])
+  assert sorted(os.listdir(tmp_path / 'sweep')) == [
+      '000.png', '001.png', '002.png', 'contact_sheet.png', 'timing.json', 'video.mp4']
+  sharp = cv2.imread(str(tmp_path / 'sharp' / '000.png')).astype(np.float32)
+  sweep = [cv2.imread(str(tmp_path / 'sweep' / f'{i:03d}.png')).astype(np.float32)
+           for i in range(3)]
+  np.testing.assert_allclose(sweep[0], sharp, atol=1)
+  np.testing.assert_allclose(sweep[2], one, atol=1)
+  distances = [np.abs(frame - sharp).mean() for frame in sweep]
+  assert distances[0] < distances[1] < distances[2], distances
 
 
 def _complete_steps(run_dir) -> list[int]:
