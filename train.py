@@ -18,6 +18,7 @@ from internal import checkpoints
 from internal import cli
 from internal import configs
 from internal import evaluation
+from internal import filters
 from internal import train_utils
 
 
@@ -33,6 +34,7 @@ def main(argv: list[str]) -> None:
 
   mesh = train_utils.make_mesh()
   model = train_utils.construct_model(config, train_split)
+  report_priors(model, train_split)
   state = train_utils.create_train_state(model, config, mesh)
   manager = checkpoints.open_manager(config.checkpoint_dir, config.max_checkpoints_to_keep)
   restored = checkpoints.restore_latest(manager, state)
@@ -81,6 +83,17 @@ def main(argv: list[str]) -> None:
       interval_start += time.perf_counter() - save_start
   progress.close()
   manager.close()
+
+
+def report_priors(model, split) -> None:
+  """Prints how far the model's filter priors blur in this scene's pixels, and warns (stderr)
+  where that suggests a prior in the wrong units."""
+  lines, warnings = filters.describe_priors(model.filters, float(split.intrinsics[0][0]),
+                                            split.width)
+  for line in lines:
+    print(f'prior: {line}')
+  for warning in warnings:
+    print(f'warning: {warning}', file=sys.stderr)
 
 
 class MetricsLog:

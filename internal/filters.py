@@ -16,7 +16,7 @@ range and scale with `with_scene` before use.
 """
 
 import dataclasses
-from typing import Protocol
+from typing import NamedTuple, Protocol
 
 import gin
 import jax
@@ -43,6 +43,15 @@ class Filter(Protocol):
   def covariance(self, rays: Rays, t_mean: jax.Array, t_var: jax.Array,
                  means: jax.Array) -> jax.Array: ...
   def features(self, rays: Rays) -> jax.Array: ...
+  def prior_blur_px(self, focal_px: float) -> tuple['PriorBlur', ...]: ...
+
+
+class PriorBlur(NamedTuple):
+  """How far a filter's training prior blurs, in pixels (see `describe_priors`)."""
+  what: str            # e.g. 'lens blur'
+  binding: str         # the gin binding that sets it, in dataset units
+  smallest_px: float   # at the prior's smallest nonzero parameter
+  largest_px: float    # at its largest
 
 
 @dataclasses.dataclass(frozen=True)
@@ -122,6 +131,16 @@ class LensFilter(_SceneBoundFilter):
     return ipe_filters.encode_lens(rays.lens[..., :1], rays.lens[..., 1:], self.near, self.far,
                                    self.aperture_shape)
 
+  def prior_blur_px(self, focal_px: float) -> tuple[PriorBlur, ...]:
+    """For the prior's smallest and largest aperture, the most blur any focus depth in [near,
+    far] gives any point in it: A f |1/t - 1/F| at t = near, F = far (the Gaussian's std or the
+    disk's radius, pixels of a camera with focal length f = `focal_px`)."""
+    spread = focal_px * (1 / max(self.near, 1e-12) - 1 / self.far)
+    smallest, largest = (a * self.world_scale * spread for a in self.aperture_range)
+    return (PriorBlur(f'lens blur ({self.aperture_shape} '
+                      f'{"std" if self.aperture_shape == "gaussian" else "radius"})',
+                      'LensFilter.aperture_range', smallest, largest),)
+
 
 @gin.configurable
 @dataclasses.dataclass(frozen=True)
@@ -183,6 +202,19 @@ class MotionFilter(_SceneBoundFilter):
     rows, cols = jnp.triu_indices(6)
     return e[..., rows] * e[..., cols]
 
+  def prior_blur_px(self, focal_px: float) -> tuple[PriorBlur, ...]:
+    """Streak lengths over the exposure, pixels of a camera with focal length f = `focal_px`,
+    for the prior's smallest and largest rotation and translation (magnitudes log-uniform in
+    [scale / 50, scale]): a rotation |omega| about an axis across the optical axis moves the
+    image centre by about |omega| f, a translation |v| across it moves a point at the near
+    depth by |v| f / near."""
+    rotation = [f * focal_px for f in (self.rotation_scale / 50, self.rotation_scale)]
+    translation = [v * self.world_scale * focal_px / max(self.near, 1e-12)
+                   for v in (self.translation_scale / 50, self.translation_scale)]
+    return (PriorBlur('rotation streak', 'MotionFilter.rotation_scale', *rotation),
+            PriorBlur('translation streak (at the near depth)', 'MotionFilter.translation_scale',
+                      *translation))
+
 
 def move_to_exposure_time(rays: Rays, s: jax.Array) -> Rays:
   """Chief rays cast from the camera at exposure time s [..., 1] (T0 exp(s xi^), exact), its
@@ -225,6 +257,25 @@ def perturb_in_order(filters: tuple, rng: jax.Array, rays: Rays) -> Rays:
   for i, f in enumerate(sorted(filters, key=lambda f: f.perturb_order)):
     rays = f.perturb(jax.random.fold_in(rng, i), rays)
   return rays
+
+
+def describe_priors(filters: tuple, focal_px: float,
+                    image_width: int) -> tuple[list[str], list[str]]:
+  """Lines saying how far each filter's training prior blurs, in pixels, and warnings where that
+  looks like priors in the wrong units (priors are in dataset units, and a capture's units are
+  its own): blur that never reaches a pixel, or that reaches across the image."""
+  lines, warnings = [], []
+  for blur in (b for f in filters for b in f.prior_blur_px(focal_px)):
+    lines.append(f'{blur.what}: {blur.smallest_px:.3g} to {blur.largest_px:.3g} px '
+                 f'({blur.binding})')
+    if blur.largest_px < 1:
+      warnings.append(f'{blur.binding}: the training prior blurs at most {blur.largest_px:.2g} '
+                      'px; is it in the dataset\'s units?')
+    elif blur.largest_px > image_width:
+      warnings.append(f'{blur.binding}: the training prior blurs up to {blur.largest_px:.3g} px, '
+                      f'more than the image is wide ({image_width} px); is it in the dataset\'s '
+                      'units?')
+  return lines, warnings
 
 
 def bind_to_scene(filters: tuple, near: float, far: float, world_scale: float) -> tuple:

@@ -10,7 +10,9 @@ from internal import camera_utils
 from internal import configs
 from internal import filters
 from internal import models
+from internal import ipe_filters
 from internal import render
+from internal import se3_blur
 from internal import train_utils
 
 
@@ -260,3 +262,68 @@ def test_all_sharp_fraction_makes_that_share_of_rays_sharp_for_every_filter(lens
 def test_bad_all_sharp_fraction_is_a_user_error(tmp_path):
   with pytest.raises(Exception, match='Config.all_sharp_fraction'):
     configs.load_config([], [f"Config.data_dir = '{tmp_path}'", 'Config.all_sharp_fraction = 1.0'])
+
+
+def _pixel(point_cam: np.ndarray, focal_px: float) -> np.ndarray:
+  """Pinhole projection of camera-frame points [..., 3] (OpenGL: the camera looks down -z)."""
+  return focal_px * point_cam[..., :2] / -point_cam[..., 2:]
+
+
+def test_lens_prior_blur_in_pixels_is_the_most_any_traced_lens_ray_moves():
+  """Rays through lens points at distance A_max (traced with the training code), focused
+  anywhere in [near, far]: where they cross any depth in it, their projection into the pinhole
+  camera is at most the reported largest blur away from the chief ray's, and equals it at the
+  extremes."""
+  lens = filters.LensFilter(aperture_range=(0.02, 0.3)).with_scene(2.0, 6.0, 1.5)
+  focal = 80.0
+  (blur,) = lens.prior_blur_px(focal)
+  a = 0.3 * 1.5  # A_max in scene units.
+  depths = np.linspace(2.0, 6.0, 9)
+  offsets = []
+  for focus in depths:
+    origins, directions, _ = (np.asarray(x) for x in ipe_filters.rays_through_lens(
+        np.zeros(3), np.array([0.0, 0.0, -1.0]), np.array([a, 0.0, 0.0]), np.array([focus])))
+    points = origins + depths[:, None] * directions  # Camera-frame z = -1: t is the depth.
+    offsets.append(np.abs(_pixel(points, focal)[:, 0]))
+  assert np.max(offsets) == pytest.approx(blur.largest_px, rel=1e-5)
+  assert blur.smallest_px == pytest.approx(blur.largest_px * 0.02 / 0.3)
+  assert blur.binding == 'LensFilter.aperture_range'
+
+
+def test_motion_prior_streaks_in_pixels_match_exact_exposures():
+  """The camera moved by exp(s xi^) over s in [-1/2, 1/2] (exact exponential): a point at the
+  near depth streaks |v| f / near under a sideways translation, the image centre about |w| f
+  under a rotation about the camera's y axis."""
+  motion = filters.MotionFilter(rotation_scale=0.05, translation_scale=0.2).with_scene(
+      2.0, 6.0, 1.5)
+  focal = 80.0
+  rotation, translation = motion.prior_blur_px(focal)
+  def streak(xi, point_world):
+    ends = []
+    for s in (-0.5, 0.5):
+      pose = np.asarray(se3_blur.se3_exp(s * np.asarray(xi, np.float64)))  # Camera to world.
+      point_cam = np.linalg.inv(pose) @ np.append(point_world, 1.0)
+      ends.append(_pixel(point_cam[:3], focal))
+    return float(np.linalg.norm(ends[1] - ends[0]))
+  v = 0.2 * 1.5
+  assert streak([0, 0, 0, v, 0, 0], np.array([0.0, 0.0, -2.0])) == pytest.approx(
+      translation.largest_px, rel=1e-6)
+  assert streak([0, 0.05, 0, 0, 0, 0], np.array([0.0, 0.0, -1e4])) == pytest.approx(
+      rotation.largest_px, rel=1e-3)
+  assert rotation.smallest_px == pytest.approx(rotation.largest_px / 50)
+
+
+def test_priors_in_the_wrong_units_are_warned_about():
+  """Priors in dataset units: a capture whose units are 100x larger (or smaller) than the
+  prior assumes gets a warning naming the binding; the bundled scene's priors get none."""
+  focal, width = 77.0, 64
+  bundled = (filters.LensFilter().with_scene(2.0, 6.0, 1.0),
+             filters.MotionFilter().with_scene(2.0, 6.0, 1.0))
+  lines, warnings = filters.describe_priors(bundled, focal, width)
+  assert len(lines) == 3 and warnings == []
+  too_small = (filters.LensFilter().with_scene(200.0, 600.0, 1.0),)
+  too_large = (filters.MotionFilter().with_scene(0.02, 0.06, 1.0),)
+  (warning,) = filters.describe_priors(too_small, focal, width)[1]
+  assert 'LensFilter.aperture_range' in warning and 'at most' in warning
+  warnings = filters.describe_priors(too_large, focal, width)[1]
+  assert any('MotionFilter.translation_scale' in w and 'wide' in w for w in warnings)
