@@ -92,9 +92,11 @@ def main() -> None:
     for n, mc_fn in mc_fns.items():
       k = len(views) if n < 64 else args.mc_large_views
       entry['monte_carlo'][n] = dict(score(f'MC {n}', mc_fn, k), views=k)
-      # Ours on the same views, for a like-for-like comparison where fewer views were scored.
-      entry['monte_carlo'][n]['ours_psnr_same_views'] = one['psnr'] if k == len(views) else (
-          evaluation.time_and_score(sharp_fn, views[:k], gt[:k], chunk)['psnr'])
+      # Ours (and the parts) on the same views, like for like where fewer views were scored.
+      entry['monte_carlo'][n]['ours_psnr_same_views'] = mean_of_first(one, k)
+      if parts_fns:
+        entry['monte_carlo'][n]['parts_psnr_same_views'] = {
+            p: mean_of_first(scores, k) for p, scores in entry['exposure_parts'].items()}
     results.append(entry)
     figure_rows.append(first_view_row(setting['name'], gt[0], {
         label: images[0] for label, images in rendered.items()
@@ -116,6 +118,11 @@ def main() -> None:
   frames, labels = zip(*[tile for row in figure_rows for tile in row])
   render_command.write_png(stem + '_views.png', render_command.contact_sheet(
       list(frames), list(labels), columns=len(figure_rows[0])))
+
+
+def mean_of_first(scores: dict, k: int) -> float:
+  """The mean PSNR of a time_and_score result's first k views."""
+  return float(np.mean(scores['psnr_per_view'][:k]))
 
 
 def first_view_row(setting: str, reference: np.ndarray,
@@ -185,7 +192,8 @@ def write_table(path: str, summary: dict) -> None:
   lines = [f'# {summary["name"]}: one evaluation vs Monte Carlo vs ground truth', '',
            f'{what}, `{run}`, step {summary["step"]}, {summary["machine"]}. '
            f'Sharp test PSNR {summary["sharp_test"]["psnr"]:.2f} dB. PSNR in dB against the '
-           f'ground truth, mean over test views (MC with N >= 64 on fewer views: see JSON).', '',
+           f'ground truth, mean over test views (MC with N >= 64 on fewer views: like for like '
+           'below).', '',
            '| setting | parameters | blur px | ours | '
            + ''.join(f'ours, {k} parts | ' for k in parts)
            + ' | '.join(f'MC {n}' for n in mcs) + ' | ours time / sharp |',
@@ -196,8 +204,29 @@ def write_table(path: str, summary: dict) -> None:
                  + ''.join(f'{e["exposure_parts"][k]["psnr"]:.2f} | ' for k in parts)
                  + ' | '.join(f'{e["monte_carlo"][n]["psnr"]:.2f}' for n in mcs)
                  + f' | {e["time_ratio_vs_sharp"]:.3f} |')
+  lines += same_views_table(summary['settings'], parts)
   cli.write_text_atomic(path, '\n'.join(lines) + '\n')
   print('\n'.join(lines))
+
+
+def same_views_table(settings: list[dict], parts: list) -> list[str]:
+  """Markdown lines comparing, on only the views that the large Monte Carlo runs scored, each of
+  them with ours and the exposure parts on those views (nothing if every run scored every view)."""
+  lines = []
+  for n, mc in settings[0]['monte_carlo'].items():
+    if 'psnr_per_view' in settings[0]['ours'] and mc['views'] < len(
+        settings[0]['ours']['psnr_per_view']):
+      if not lines:
+        lines = ['', 'Like for like on the views that Monte Carlo with many samples scored:', '',
+                 '| setting | views | MC N | MC | ours | '
+                 + ''.join(f'{k} parts | ' for k in parts), '|---|---:|---:|---:|---:|'
+                 + '---:|' * len(parts)]
+      for e in settings:
+        m = e['monte_carlo'][n]
+        lines.append(f'| {e["setting"]} | {m["views"]} | {n} | {m["psnr"]:.2f} | '
+                     f'{m["ours_psnr_same_views"]:.2f} | ' + ''.join(
+                         f'{m["parts_psnr_same_views"][k]:.2f} | ' for k in parts))
+  return lines
 
 
 def write_plot(path: str, summary: dict) -> None:

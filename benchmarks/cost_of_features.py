@@ -71,19 +71,24 @@ class Variant:
   view: camera_utils.Rays
   render_seconds: list = dataclasses.field(default_factory=list)
   step_seconds: list = dataclasses.field(default_factory=list)
-  flops: dict = dataclasses.field(default_factory=dict)
+  costs: dict = dataclasses.field(default_factory=dict)  # 'render' / 'step' -> costs_of(...)
 
 
-def flops_of(jitted, *args) -> float | None:
-  """XLA's FLOP count of a jitted function's compiled graph for `args` (None if unreported)."""
+COSTS = {'flops': 'flops', 'bytes': 'bytes accessed'}  # Our key -> XLA's cost_analysis key.
+
+
+def costs_of(jitted, *args) -> dict[str, float | None]:
+  """XLA's FLOP count and bytes accessed of a jitted function's compiled graph for `args`
+  (None where unreported): machine-independent measures of the work, free of timing noise."""
   analysis = jitted.lower(*args).compile().cost_analysis()
   if isinstance(analysis, list):  # Older JAX: one dict per device program.
     analysis = analysis[0] if analysis else {}
-  return None if not analysis or 'flops' not in analysis else float(analysis['flops'])
+  analysis = analysis or {}
+  return {ours: float(analysis[xla]) if xla in analysis else None for ours, xla in COSTS.items()}
 
 
 def build(name: str, gin_configs: list[str], bindings: list[str], batch_size: int | None = None,
-          with_flops: bool = True) -> Variant:
+          with_costs: bool = True) -> Variant:
   config = configs.load_config(gin_configs, bindings)
   if batch_size is not None:
     config = dataclasses.replace(config, batch_size=batch_size)
@@ -99,9 +104,9 @@ def build(name: str, gin_configs: list[str], bindings: list[str], batch_size: in
   first_chunk = jax.tree_util.tree_map(
       lambda x: np.asarray(x).reshape((-1,) + x.shape[2:])[:config.render_chunk_size],
       variant.view)
-  if with_flops:
-    variant.flops = {'render': flops_of(render_fn, first_chunk),
-                     'step': flops_of(step_fn, state, batcher(0))}
+  if with_costs:
+    variant.costs = {'render': costs_of(render_fn, first_chunk),
+                     'step': costs_of(step_fn, state, batcher(0))}
   render_seconds(variant)  # Compile both before any timing.
   step_n(variant, 1)
   return variant
@@ -141,15 +146,19 @@ def overheads(variants: dict[str, list[Variant]]) -> dict:
     first = builds[0]
     entry = {'render_seconds': median([v.render_seconds for v in builds]),
              'step_seconds': median([v.step_seconds for v in builds]),
-             'render_flops': first.flops['render'], 'step_flops': first.flops['step'],
              'builds': len(builds)}
+    for what in ('render', 'step'):
+      for cost in COSTS:
+        entry[f'{what}_{cost}'] = first.costs[what][cost]
     for what in ('render', 'step'):
       entry[f'{what}_build_ratios'] = [
           median(np.array(getattr(v, f'{what}_seconds')) / plain_mean[what]) - 1 for v in builds]
       if name != 'plain':
         entry[f'{what}_overhead'] = float(np.mean(entry[f'{what}_build_ratios']))
-        if first.flops[what] and base.flops[what]:
-          entry[f'{what}_flops_overhead'] = first.flops[what] / base.flops[what] - 1
+        for cost in COSTS:
+          if first.costs[what][cost] and base.costs[what][cost]:
+            entry[f'{what}_{cost}_overhead'] = (first.costs[what][cost] / base.costs[what][cost]
+                                                - 1)
     out[name] = entry
   return out
 
@@ -204,16 +213,18 @@ def write_table(path: str, summary: dict) -> None:
            f'plain model itself: render {spread(plain["render_build_ratios"])}, step '
            f'{spread(plain["step_build_ratios"])} (each build against their mean).', '',
            '| variant | render overhead (per build) | step overhead (per build) | render FLOPs '
-           '| step FLOPs |',
-           '|---|---:|---:|---:|---:|']
+           '| step FLOPs | render bytes | step bytes |',
+           '|---|---:|---:|---:|---:|---:|---:|']
   with_builds = lambda r, what: (f'{pct(r[f"{what}_overhead"])} '
                                  f'({spread(r[f"{what}_build_ratios"])})')
   for name, label in LABELS.items():
     r = results[name]
     lines.append(f'| {label} | {with_builds(r, "render")} | {with_builds(r, "step")} | '
-                 f'{pct(r.get("render_flops_overhead"))} | {pct(r.get("step_flops_overhead"))} |')
-  lines += ['', f'Within 2% (render and step) for every filter at its identity: '
-                f'**{summary["all_within_2_percent"]}**.', '',
+                 + ' | '.join(pct(r.get(f'{what}_{cost}_overhead'))
+                              for cost in COSTS for what in ('render', 'step')) + ' |')
+  lines += ['', f'Within 2% (render and step) for every filter at its identity: in time, '
+                f'**{summary["all_within_2_percent"]}**; in FLOPs and bytes accessed (XLA\'s count '
+                f'of the compiled graphs), **{summary["all_costs_within_2_percent"]}**.', '',
             '| image size | seconds / image | rays / s |', '|---:|---:|---:|']
   lines += [f'| {r["image_size"]} | {r["seconds_per_image"]:.3f} | {r["rays_per_second"]:.0f} |'
             for r in scale['render']]
@@ -262,7 +273,7 @@ def main() -> None:
   args = parser.parse_args()
   rounds = args.rounds or (5 if args.quick else 15)
   # Builds in turn (plain, lens, ..., plain, lens, ...), so no variant owns the first buffers.
-  builds = [build(name, gin_configs, bindings + args.gin_bindings, with_flops=copy == 0)
+  builds = [build(name, gin_configs, bindings + args.gin_bindings, with_costs=copy == 0)
             for copy in range(args.builds) for name, (gin_configs, bindings) in VARIANTS.items()]
   order_rng = np.random.default_rng(0)
   for _ in range(rounds):
@@ -282,6 +293,9 @@ def main() -> None:
       'features': features,
       'all_within_2_percent': all(abs(features[n]['render_overhead']) <= 0.02
                                   and abs(features[n]['step_overhead']) <= 0.02 for n in checked),
+      'all_costs_within_2_percent': all(
+          abs(features[n].get(f'{what}_{cost}_overhead', np.inf)) <= 0.02
+          for n in checked for what in ('render', 'step') for cost in COSTS),
       'scaling': scaling([32, 64, 128] if args.quick else [32, 64, 128, 256],
                          [128, 256, 512, 1024] if not args.quick else [128, 256, 1024],
                          max(3, rounds // 3)),

@@ -61,8 +61,9 @@ def time_and_score(
       of exactly what was scored).
 
   Returns:
-    Mean 'psnr' and 'ssim' over the views, and the median 'seconds_per_image' over the views
-    after the first (whose time includes compilation; it is used alone if it is the only one).
+    Mean 'psnr' and 'ssim' over the views, each view's 'psnr_per_view', and the median
+    'seconds_per_image' over the views after the first (whose time includes compilation; it is
+    used alone if it is the only one).
   """
   metrics, seconds = [], []
   for index, (rays, reference) in enumerate(zip(views, references)):
@@ -75,6 +76,7 @@ def time_and_score(
       renders.append(np.asarray(rgb))
   return {'psnr': float(np.mean([m['psnr'] for m in metrics])),
           'ssim': float(np.mean([m['ssim'] for m in metrics])),
+          'psnr_per_view': [float(m['psnr']) for m in metrics],
           'seconds_per_image': float(np.median(seconds[1:] or seconds))}
 
 

@@ -1,5 +1,5 @@
 """Region masks and regional PSNR of internal/evaluation.py (used by benchmarks/edge_error.py), and
-the renders time_and_score hands back (used for figures of what was scored)."""
+the renders time_and_score hands back (used for figures of what was scored) and its per-view PSNRs."""
 
 import numpy as np
 import pytest
@@ -58,5 +58,6 @@ def test_time_and_score_hands_back_exactly_the_images_it_scored():
   assert len(renders) == 3
   for rgb, rays in zip(renders, views):
     np.testing.assert_allclose(rgb, np.asarray(rays.origins) * 0.5)
-  expected = np.mean([evaluation.image_metrics(r, g)['psnr'] for r, g in zip(renders, references)])
-  np.testing.assert_allclose(scores['psnr'], expected)
+  per_view = [evaluation.image_metrics(r, g)['psnr'] for r, g in zip(renders, references)]
+  np.testing.assert_allclose(scores['psnr_per_view'], per_view)
+  np.testing.assert_allclose(scores['psnr'], np.mean(per_view))
