@@ -169,6 +169,9 @@ def main(argv: list[str]) -> None:
                 mc_samples=args.mc_samples, exposure_parts=args.exposure_parts,
                 evaluations_per_pixel=(max(1, args.mc_samples) * args.exposure_parts
                                        if kernels else 1))
+  if args.sweep:  # Each frame's own setting (dataset units).
+    timing['frames'] = [{'focus': s.focus, 'aperture': s.aperture, 'motion': s.twist.tolist(),
+                         'label': s.label} for s in settings]
   os.makedirs(args.out, exist_ok=True)
   for index, frame in enumerate(frames):
     write_png(os.path.join(args.out, f'{index:03d}.png'), frame)

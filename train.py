@@ -17,8 +17,10 @@ import tqdm
 from internal import checkpoints
 from internal import cli
 from internal import configs
+from internal import datasets
 from internal import evaluation
 from internal import filters
+from internal import models
 from internal import train_utils
 
 
@@ -85,7 +87,7 @@ def main(argv: list[str]) -> None:
   manager.close()
 
 
-def report_priors(model, split) -> None:
+def report_priors(model: models.Model, split: datasets.SceneSplit) -> None:
   """Prints how far the model's filter priors blur in this scene's pixels, and warns (stderr)
   where that suggests a prior in the wrong units."""
   lines, warnings = filters.describe_priors(model.filters, float(split.intrinsics[0][0]),

@@ -192,8 +192,7 @@ def write_table(path: str, summary: dict) -> None:
   lines = [f'# {summary["name"]}: one evaluation vs Monte Carlo vs ground truth', '',
            f'{what}, `{run}`, step {summary["step"]}, {summary["machine"]}. '
            f'Sharp test PSNR {summary["sharp_test"]["psnr"]:.2f} dB. PSNR in dB against the '
-           f'ground truth, mean over test views (MC with N >= 64 on fewer views: like for like '
-           'below).', '',
+           f'ground truth, mean over test views.', '',
            '| setting | parameters | blur px | ours | '
            + ''.join(f'ours, {k} parts | ' for k in parts)
            + ' | '.join(f'MC {n}' for n in mcs) + ' | ours time / sharp |',
@@ -217,15 +216,16 @@ def same_views_table(settings: list[dict], parts: list) -> list[str]:
     if 'psnr_per_view' in settings[0]['ours'] and mc['views'] < len(
         settings[0]['ours']['psnr_per_view']):
       if not lines:
-        lines = ['', 'Like for like on the views that Monte Carlo with many samples scored:', '',
-                 '| setting | views | MC N | MC | ours | '
-                 + ''.join(f'{k} parts | ' for k in parts), '|---|---:|---:|---:|---:|'
+        lines = ['', 'Monte Carlo with many samples scored fewer views; like for like on those '
+                 'views:', '',
+                 '| setting | views | MC N | MC | ours |'
+                 + ''.join(f' {k} parts |' for k in parts), '|---|---:|---:|---:|---:|'
                  + '---:|' * len(parts)]
       for e in settings:
         m = e['monte_carlo'][n]
         lines.append(f'| {e["setting"]} | {m["views"]} | {n} | {m["psnr"]:.2f} | '
-                     f'{m["ours_psnr_same_views"]:.2f} | ' + ''.join(
-                         f'{m["parts_psnr_same_views"][k]:.2f} | ' for k in parts))
+                     f'{m["ours_psnr_same_views"]:.2f} |' + ''.join(
+                         f' {m["parts_psnr_same_views"][k]:.2f} |' for k in parts))
   return lines
 
 

@@ -259,6 +259,13 @@ def write_plot(path: str, summary: dict) -> None:
   plt.close(fig)
 
 
+def within_2_percent(overheads: list[float | None]) -> bool | None:
+  """Whether every overhead is within +-2%; None (unknown) if XLA reported any cost as None."""
+  if any(o is None for o in overheads):
+    return None
+  return all(abs(o) <= 0.02 for o in overheads)
+
+
 def main() -> None:
   parser = argparse.ArgumentParser(description=__doc__,
                                    formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -293,9 +300,9 @@ def main() -> None:
       'features': features,
       'all_within_2_percent': all(abs(features[n]['render_overhead']) <= 0.02
                                   and abs(features[n]['step_overhead']) <= 0.02 for n in checked),
-      'all_costs_within_2_percent': all(
-          abs(features[n].get(f'{what}_{cost}_overhead', np.inf)) <= 0.02
-          for n in checked for what in ('render', 'step') for cost in COSTS),
+      'all_costs_within_2_percent': within_2_percent(
+          [features[n].get(f'{what}_{cost}_overhead')
+           for n in checked for what in ('render', 'step') for cost in COSTS]),
       'scaling': scaling([32, 64, 128] if args.quick else [32, 64, 128, 256],
                          [128, 256, 512, 1024] if not args.quick else [128, 256, 1024],
                          max(3, rounds // 3)),

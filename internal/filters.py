@@ -28,6 +28,8 @@ from internal import ipe_filters
 from internal import se3_blur
 
 Rays = camera_utils.Rays
+# The motion prior's magnitudes are log-uniform in [scale / MOTION_PRIOR_RANGE, scale].
+MOTION_PRIOR_RANGE = 50.0
 
 
 class Filter(Protocol):
@@ -49,9 +51,10 @@ class Filter(Protocol):
 class PriorBlur(NamedTuple):
   """How far a filter's training prior blurs, in pixels (see `describe_priors`)."""
   what: str            # e.g. 'lens blur'
-  binding: str         # the gin binding that sets it, in dataset units
-  smallest_px: float   # at the prior's smallest nonzero parameter
-  largest_px: float    # at its largest
+  binding: str         # the gin binding that sets it
+  units: str           # the binding's units, e.g. 'dataset units'
+  smallest_px: float   # the most blur of the prior's smallest nonzero parameter
+  largest_px: float    # the most blur of its largest
 
 
 @dataclasses.dataclass(frozen=True)
@@ -135,11 +138,11 @@ class LensFilter(_SceneBoundFilter):
     """For the prior's smallest and largest aperture, the most blur any focus depth in [near,
     far] gives any point in it: A f |1/t - 1/F| at t = near, F = far (the Gaussian's std or the
     disk's radius, pixels of a camera with focal length f = `focal_px`)."""
-    spread = focal_px * (1 / max(self.near, 1e-12) - 1 / self.far)
+    spread = focal_px * (_inverse(self.near) - 1 / self.far)
     smallest, largest = (a * self.world_scale * spread for a in self.aperture_range)
     return (PriorBlur(f'lens blur ({self.aperture_shape} '
                       f'{"std" if self.aperture_shape == "gaussian" else "radius"})',
-                      'LensFilter.aperture_range', smallest, largest),)
+                      'LensFilter.aperture_range', 'dataset units', smallest, largest),)
 
 
 @gin.configurable
@@ -157,7 +160,7 @@ class MotionFilter(_SceneBoundFilter):
 
   The prior: rotation and translation are drawn independently, each absent with probability
   1/3 (so pure rotations and pure translations are common), else with a direction uniform on
-  the sphere and a magnitude log-uniform in [scale/50, scale].
+  the sphere and a magnitude log-uniform in [scale / MOTION_PRIOR_RANGE, scale].
   """
   rotation_scale: float = 0.06
   translation_scale: float = 0.3
@@ -205,15 +208,18 @@ class MotionFilter(_SceneBoundFilter):
   def prior_blur_px(self, focal_px: float) -> tuple[PriorBlur, ...]:
     """Streak lengths over the exposure, pixels of a camera with focal length f = `focal_px`,
     for the prior's smallest and largest rotation and translation (magnitudes log-uniform in
-    [scale / 50, scale]): a rotation |omega| about an axis across the optical axis moves the
-    image centre by about |omega| f, a translation |v| across it moves a point at the near
-    depth by |v| f / near."""
-    rotation = [f * focal_px for f in (self.rotation_scale / 50, self.rotation_scale)]
-    translation = [v * self.world_scale * focal_px / max(self.near, 1e-12)
-                   for v in (self.translation_scale / 50, self.translation_scale)]
-    return (PriorBlur('rotation streak', 'MotionFilter.rotation_scale', *rotation),
+    [scale / MOTION_PRIOR_RANGE, scale]): a rotation |omega| about an axis across the optical
+    axis moves the image centre by about |omega| f, a translation |v| across it moves a point
+    at the near depth by |v| f / near."""
+    rotation = [w * focal_px for w in (self.rotation_scale / MOTION_PRIOR_RANGE,
+                                       self.rotation_scale)]
+    translation = [v * self.world_scale * focal_px * _inverse(self.near)
+                   for v in (self.translation_scale / MOTION_PRIOR_RANGE,
+                             self.translation_scale)]
+    return (PriorBlur('rotation streak', 'MotionFilter.rotation_scale', 'radians per exposure',
+                      *rotation),
             PriorBlur('translation streak (at the near depth)', 'MotionFilter.translation_scale',
-                      *translation))
+                      'dataset units per exposure', *translation))
 
 
 def move_to_exposure_time(rays: Rays, s: jax.Array) -> Rays:
@@ -240,14 +246,20 @@ def exposure_part(rays: Rays, index: jax.Array, num_parts: int) -> Rays:
   return moved.replace(motion=rays.motion / num_parts)
 
 
+def _inverse(depth: float) -> float:
+  """1 / depth, infinite at depth 0 (a scene whose near depth is 0 blurs its nearest points
+  without bound)."""
+  return 1 / depth if depth > 0 else float('inf')
+
+
 def _random_vector(rng: jax.Array, lead: tuple, scale: float) -> jax.Array:
   """[lead..., 3]: zero with probability 1/3, else a uniform direction times a magnitude
-  log-uniform in [scale/50, scale]."""
+  log-uniform in [scale / MOTION_PRIOR_RANGE, scale]."""
   key_dir, key_mag, key_zero = jax.random.split(rng, 3)
   direction = jax.random.normal(key_dir, lead + (3,))
   direction = direction / jnp.maximum(1e-12, jnp.linalg.norm(direction, axis=-1, keepdims=True))
-  magnitude = scale * jnp.exp(jax.random.uniform(key_mag, lead + (1,), minval=jnp.log(1 / 50),
-                                                 maxval=0.0))
+  magnitude = scale * jnp.exp(jax.random.uniform(
+      key_mag, lead + (1,), minval=-jnp.log(MOTION_PRIOR_RANGE), maxval=0.0))
   absent = jax.random.uniform(key_zero, lead + (1,)) < 1 / 3
   return jnp.where(absent, 0.0, direction * magnitude)
 
@@ -262,19 +274,21 @@ def perturb_in_order(filters: tuple, rng: jax.Array, rays: Rays) -> Rays:
 def describe_priors(filters: tuple, focal_px: float,
                     image_width: int) -> tuple[list[str], list[str]]:
   """Lines saying how far each filter's training prior blurs, in pixels, and warnings where that
-  looks like priors in the wrong units (priors are in dataset units, and a capture's units are
+  looks like a prior in the wrong units (priors are in dataset units, and a capture's units are
   its own): blur that never reaches a pixel, or that reaches across the image."""
   lines, warnings = [], []
   for blur in (b for f in filters for b in f.prior_blur_px(focal_px)):
-    lines.append(f'{blur.what}: {blur.smallest_px:.3g} to {blur.largest_px:.3g} px '
-                 f'({blur.binding})')
-    if blur.largest_px < 1:
+    lines.append(f'{blur.what}: at most {blur.smallest_px:.3g} px at the prior\'s smallest '
+                 f'value, {blur.largest_px:.3g} px at its largest ({blur.binding})')
+    if blur.largest_px == float('inf'):
+      warnings.append(f'{blur.binding}: the scene\'s near depth is 0, so the prior blurs the '
+                      'nearest points without bound; set Config.near')
+    elif blur.largest_px < 1:
       warnings.append(f'{blur.binding}: the training prior blurs at most {blur.largest_px:.2g} '
-                      'px; is it in the dataset\'s units?')
+                      f'px; is it in {blur.units}?')
     elif blur.largest_px > image_width:
       warnings.append(f'{blur.binding}: the training prior blurs up to {blur.largest_px:.3g} px, '
-                      f'more than the image is wide ({image_width} px); is it in the dataset\'s '
-                      'units?')
+                      f'more than the image is wide ({image_width} px); is it in {blur.units}?')
   return lines, warnings
 
 

@@ -115,7 +115,8 @@ class MLP(nn.Module):
   @nn.compact
   def __call__(
       self, means: jax.Array, covs: jax.Array, viewdirs: jax.Array | None,
-      conditioning: jax.Array | None = None) -> tuple[jax.Array, jax.Array | None]:
+      conditioning: jax.Array | None = None,
+      sample_features: jax.Array | None = None) -> tuple[jax.Array, jax.Array | None]:
     """Evaluates the field.
 
     Args:
@@ -127,6 +128,7 @@ class MLP(nn.Module):
         as extra inputs of the first layer (and of the layer after the skip), like features
         concatenated to the encoding, but their product with the weights is taken once per
         ray and added to every sample's pre-activation: S times fewer FLOPs.
+      sample_features: [N, E] extra per-sample inputs of the density trunk, or None.
 
     Returns:
       density [N] (per unit world length, >= 0) and linear rgb [N, 3] in [-pad, 1 + pad],
@@ -134,6 +136,8 @@ class MLP(nn.Module):
     """
     dense = lambda width: nn.Dense(width, kernel_init=nn.initializers.he_uniform())
     inputs = self._encode(means, covs)
+    if sample_features is not None:
+      inputs = jnp.concatenate([inputs, sample_features], axis=-1)
     x = inputs
     for i in range(self.net_depth):
       x = dense(self.net_width)(x)
@@ -238,6 +242,11 @@ class Model(nn.Module):
     filters: the kernels the model is conditioned on (internal/filters.py), bound to the scene;
       each adds its covariance to every sample and its features to every MLP's input, and reads
       its parameters from the rays.
+    blurred_view_density: with filters, the density of a blurred sample may depend on the view
+      direction: each MLP's density trunk also takes b and b * viewdir, b the sample's blur
+      scale (`blur_scale`, 0 for a sharp sample, so sharp density stays view-independent). A
+      blurred occluder must become as transparent as the share of its footprint it covers,
+      and the density that does so depends on how thick the occluder is along the ray.
     grid_box: ((lo), (hi)), the world box a grid encoding spans in a bounded scene (scene units;
       `train_utils.construct_model` sets it to the training rays' frustums, padded). Unused by
       IPE MLPs; a contracted scene's grid spans `CONTRACTED_BOX`. A trained model keeps the box
@@ -254,6 +263,7 @@ class Model(nn.Module):
   single_jitter: bool = True
   background: tuple[float, float, float] = (1.0, 1.0, 1.0)
   filters: tuple = ()
+  blurred_view_density: bool = False
   grid_box: tuple | None = None
 
   @nn.compact
@@ -309,8 +319,14 @@ class Model(nn.Module):
     """Density [R, S] and rgb [R, S, 3] (or None) of the Gaussians of the intervals `tdist`."""
     means, covs, t_mean, t_var = render.cast_rays(tdist, rays.origins, rays.directions,
                                                   rays.radii)
-    for f in self.filters:
-      covs = covs + f.covariance(rays, t_mean, t_var, means)
+    sample_features = None
+    if self.filters:
+      filter_covs = sum(f.covariance(rays, t_mean, t_var, means) for f in self.filters)
+      if self.blurred_view_density:
+        b = blur_scale(covs, filter_covs, rays.directions)[..., None]  # [R, S, 1]
+        sample_features = jnp.concatenate(
+            [b, b * rays.viewdirs[:, None, :]], -1).reshape(-1, 4)
+      covs = covs + filter_covs
     if self.contract_scene:
       means, covs = coord.track_linearize(coord.contract, means, covs)
     num_rays, num_samples = means.shape[:2]
@@ -320,10 +336,29 @@ class Model(nn.Module):
     if self.filters:
       conditioning = jnp.concatenate([f.features(rays) for f in self.filters], -1)
     density, rgb = mlp(means.reshape(-1, 3), covs.reshape(-1, 3, 3), per_sample(rays.viewdirs),
-                       conditioning)
+                       conditioning, sample_features)
     density = density.reshape(num_rays, num_samples)
     rgb = None if rgb is None else rgb.reshape(num_rays, num_samples, 3)
     return density, rgb
+
+
+def blur_scale(frustum_covs: jax.Array, filter_covs: jax.Array,
+               directions: jax.Array) -> jax.Array:
+  """log(1 + tr_perp(filter_covs) / tr_perp(frustum_covs)) [R, S]: a sample's blur across its
+  ray, relative to its pinhole frustum's width there (about log(1 + (blur / pixel footprint)^2));
+  0 for a sharp ray; dimensionless, so the same for every camera and scene scale.
+
+  Args:
+    frustum_covs, filter_covs: [R, S, 3, 3] world covariances of the conical frustum and of the
+      filters (their sum is the sample's Gaussian).
+    directions: [R, 3] ray directions; tr_perp(C) = tr(C) - d^T C d / |d|^2 is the trace of C
+      across the ray (the along-ray part depends on the sample spacing, not on the blur).
+  """
+  unit = directions / jnp.linalg.norm(directions, axis=-1, keepdims=True)
+  def across(c):
+    along = jnp.einsum('ri,rsij,rj->rs', unit, c, unit)
+    return jnp.trace(c, axis1=-2, axis2=-1) - along
+  return jnp.log1p(across(filter_covs) / jnp.maximum(across(frustum_covs), 1e-20))
 
 
 def render_image(

@@ -1,5 +1,5 @@
-"""Region masks and regional PSNR of internal/evaluation.py (used by benchmarks/edge_error.py), and
-the renders time_and_score hands back (used for figures of what was scored) and its per-view PSNRs."""
+"""Region masks and regional PSNR of internal/evaluation.py (used by benchmarks/edge_error.py),
+and what time_and_score hands back: the renders it scored (for figures) and per-view PSNRs."""
 
 import numpy as np
 import pytest

@@ -8,6 +8,7 @@ import pytest
 
 from internal import camera_utils
 from internal import configs
+from internal import datasets
 from internal import filters
 from internal import models
 from internal import ipe_filters
@@ -264,36 +265,45 @@ def test_bad_all_sharp_fraction_is_a_user_error(tmp_path):
     configs.load_config([], [f"Config.data_dir = '{tmp_path}'", 'Config.all_sharp_fraction = 1.0'])
 
 
-def _pixel(point_cam: np.ndarray, focal_px: float) -> np.ndarray:
-  """Pinhole projection of camera-frame points [..., 3] (OpenGL: the camera looks down -z)."""
-  return focal_px * point_cam[..., :2] / -point_cam[..., 2:]
+def _pixel(points_world: np.ndarray, focal_px: float) -> np.ndarray:
+  """Pixel offsets [..., 2] from the image centre of points seen by a camera at the origin with
+  the world's axes (OpenGL: it looks down -z)."""
+  return camera_utils.project_points(points_world, np.eye(4)[:3], focal_px, focal_px, 0.0, 0.0)
 
 
 def test_lens_prior_blur_in_pixels_is_the_most_any_traced_lens_ray_moves():
   """Rays through lens points at distance A_max (traced with the training code), focused
   anywhere in [near, far]: where they cross any depth in it, their projection into the pinhole
   camera is at most the reported largest blur away from the chief ray's, and equals it at the
-  extremes."""
+  extremes; the smallest blur is A_min's, and A is drawn from [A_min, A_max]."""
   lens = filters.LensFilter(aperture_range=(0.02, 0.3)).with_scene(2.0, 6.0, 1.5)
   focal = 80.0
   (blur,) = lens.prior_blur_px(focal)
-  a = 0.3 * 1.5  # A_max in scene units.
-  depths = np.linspace(2.0, 6.0, 9)
-  offsets = []
-  for focus in depths:
-    origins, directions, _ = (np.asarray(x) for x in ipe_filters.rays_through_lens(
-        np.zeros(3), np.array([0.0, 0.0, -1.0]), np.array([a, 0.0, 0.0]), np.array([focus])))
-    points = origins + depths[:, None] * directions  # Camera-frame z = -1: t is the depth.
-    offsets.append(np.abs(_pixel(points, focal)[:, 0]))
-  assert np.max(offsets) == pytest.approx(blur.largest_px, rel=1e-5)
-  assert blur.smallest_px == pytest.approx(blur.largest_px * 0.02 / 0.3)
-  assert blur.binding == 'LensFilter.aperture_range'
+  offsets = {}
+  for a in (0.02, 0.3):
+    a_scene = a * 1.5
+    depths = np.linspace(2.0, 6.0, 9)
+    moved = []
+    for focus in depths:
+      origins, directions, _ = (np.asarray(x) for x in ipe_filters.rays_through_lens(
+          np.zeros(3), np.array([0.0, 0.0, -1.0]), np.array([a_scene, 0.0, 0.0]),
+          np.array([focus])))
+      points = origins + depths[:, None] * directions  # Camera-frame z = -1: t is the depth.
+      moved.append(np.abs(_pixel(points, focal)[:, 0]))
+    offsets[a] = np.max(moved)
+  assert offsets[0.3] == pytest.approx(blur.largest_px, rel=1e-5)
+  assert offsets[0.02] == pytest.approx(blur.smallest_px, rel=1e-5)
+  drawn = lens.sample_params(jax.random.PRNGKey(0), _rays(20000)).lens[:, 1]
+  drawn = np.asarray(drawn)[np.asarray(drawn) > 0] / 1.5
+  assert drawn.min() == pytest.approx(0.02, rel=0.02)
+  assert drawn.max() == pytest.approx(0.3, rel=0.02)
 
 
-def test_motion_prior_streaks_in_pixels_match_exact_exposures():
+def test_motion_prior_streaks_in_pixels_match_exact_exposures_and_the_sampled_prior():
   """The camera moved by exp(s xi^) over s in [-1/2, 1/2] (exact exponential): a point at the
   near depth streaks |v| f / near under a sideways translation, the image centre about |w| f
-  under a rotation about the camera's y axis."""
+  under a rotation about the camera's y axis; the reported smallest and largest streaks are
+  those of the smallest and largest twists the prior draws."""
   motion = filters.MotionFilter(rotation_scale=0.05, translation_scale=0.2).with_scene(
       2.0, 6.0, 1.5)
   focal = 80.0
@@ -302,28 +312,75 @@ def test_motion_prior_streaks_in_pixels_match_exact_exposures():
     ends = []
     for s in (-0.5, 0.5):
       pose = np.asarray(se3_blur.se3_exp(s * np.asarray(xi, np.float64)))  # Camera to world.
-      point_cam = np.linalg.inv(pose) @ np.append(point_world, 1.0)
-      ends.append(_pixel(point_cam[:3], focal))
+      ends.append(camera_utils.project_points(point_world, pose[:3], focal, focal, 0.0, 0.0))
     return float(np.linalg.norm(ends[1] - ends[0]))
-  v = 0.2 * 1.5
-  assert streak([0, 0, 0, v, 0, 0], np.array([0.0, 0.0, -2.0])) == pytest.approx(
-      translation.largest_px, rel=1e-6)
-  assert streak([0, 0.05, 0, 0, 0, 0], np.array([0.0, 0.0, -1e4])) == pytest.approx(
-      rotation.largest_px, rel=1e-3)
-  assert rotation.smallest_px == pytest.approx(rotation.largest_px / 50)
+  drawn = np.asarray(motion.sample_params(jax.random.PRNGKey(0), _rays(20000)).motion)
+  for blur, part, scale in ((rotation, slice(0, 3), 1.0), (translation, slice(3, 6), 1.5)):
+    magnitudes = np.linalg.norm(drawn[:, part], axis=-1) / scale
+    magnitudes = magnitudes[magnitudes > 0]
+    for value, px in ((magnitudes.min(), blur.smallest_px), (magnitudes.max(), blur.largest_px)):
+      xi = np.zeros(6)
+      if part.start == 0:
+        xi[1] = value
+        expected = streak(xi, np.array([0.0, 0.0, -1e4]))
+      else:
+        xi[3] = value * 1.5
+        expected = streak(xi, np.array([0.0, 0.0, -2.0]))
+      assert expected == pytest.approx(px, rel=0.02), blur.what
 
 
 def test_priors_in_the_wrong_units_are_warned_about():
-  """Priors in dataset units: a capture whose units are 100x larger (or smaller) than the
-  prior assumes gets a warning naming the binding; the bundled scene's priors get none."""
-  focal, width = 77.0, 64
-  bundled = (filters.LensFilter().with_scene(2.0, 6.0, 1.0),
-             filters.MotionFilter().with_scene(2.0, 6.0, 1.0))
+  """Priors in dataset units: the bundled scene's priors get no warning; a capture whose units
+  are 100x larger (or smaller) than the priors assume gets one naming the binding."""
+  split = datasets.load_split('data/stilllife', 'train')
+  focal, width = float(split.intrinsics[0][0]), split.width
+  bundled = (filters.LensFilter().with_scene(split.near, split.far, 1.0),
+             filters.MotionFilter().with_scene(split.near, split.far, 1.0))
   lines, warnings = filters.describe_priors(bundled, focal, width)
   assert len(lines) == 3 and warnings == []
-  too_small = (filters.LensFilter().with_scene(200.0, 600.0, 1.0),)
-  too_large = (filters.MotionFilter().with_scene(0.02, 0.06, 1.0),)
+  too_small = (filters.LensFilter().with_scene(100 * split.near, 100 * split.far, 1.0),)
+  too_large = (filters.MotionFilter().with_scene(split.near / 100, split.far / 100, 1.0),)
   (warning,) = filters.describe_priors(too_small, focal, width)[1]
   assert 'LensFilter.aperture_range' in warning and 'at most' in warning
   warnings = filters.describe_priors(too_large, focal, width)[1]
   assert any('MotionFilter.translation_scale' in w and 'wide' in w for w in warnings)
+  (warning,) = filters.describe_priors(
+      (filters.LensFilter().with_scene(0.0, split.far, 1.0),), focal, width)[1]
+  assert 'near depth is 0' in warning
+
+
+def test_blur_scale_is_the_log_ratio_of_the_variances_across_the_ray():
+  """log(1 + s^2 / r^2) for a filter spreading s^2 per axis across a ray of frustum variance
+  r^2 per axis; the filter's part along the ray and the ray's length do not count."""
+  directions = jnp.array([[0.0, 0.0, -2.0]])  # Not unit: only its direction may matter.
+  frustum = jnp.diag(jnp.array([0.01, 0.01, 0.5]))[None, None]
+  lens_like = jnp.diag(jnp.array([0.03, 0.03, 7.0]))[None, None]
+  b = models.blur_scale(frustum, lens_like, directions)
+  np.testing.assert_allclose(np.asarray(b), [[np.log1p(3.0)]], rtol=1e-6)
+  np.testing.assert_array_equal(np.asarray(models.blur_scale(frustum, 0 * lens_like, directions)),
+                                0.0)
+
+
+def test_blurred_view_density_leaves_sharp_renders_alone(lens):
+  """With Model.blurred_view_density, the density trunk's extra inputs are the blur scale b and
+  b * viewdir: zero on a sharp ray, so any weights on them give the same sharp render; on a
+  blurred ray they change it."""
+  rays = _rays(32)
+  model = models.Model(num_prop_samples=8, num_nerf_samples=4, filters=(lens,),
+                       blurred_view_density=True)
+  params = model.init(jax.random.PRNGKey(0), None, lens.identity_params(rays), 1.0)['params']
+  plain = models.Model(num_prop_samples=8, num_nerf_samples=4, filters=(lens,))
+  plain_params = plain.init(jax.random.PRNGKey(0), None, lens.identity_params(rays), 1.0)['params']
+  extra = (params['NerfMLP']['Dense_0']['kernel'].shape[0]
+           - plain_params['NerfMLP']['Dense_0']['kernel'].shape[0])
+  assert extra == 4
+  def with_extra_weights(scale):
+    def edit(kernel):
+      return kernel.at[-4:].set(scale * jax.random.normal(jax.random.PRNGKey(1), kernel[-4:].shape))
+    return {mlp: {**p, 'Dense_0': {**p['Dense_0'], 'kernel': edit(p['Dense_0']['kernel'])}}
+            if mlp in ('NerfMLP', 'PropMLP') else p for mlp, p in params.items()}
+  with_lens = lambda a: rays.replace(lens=np.broadcast_to(np.float32([3.0, a]), (32, 2)))
+  render = lambda p, a: np.asarray(train_utils.make_render_fn(model, p)(with_lens(a))['rgb'])
+  zeroed, random = with_extra_weights(0.0), with_extra_weights(3.0)
+  np.testing.assert_array_equal(render(zeroed, 0.0), render(random, 0.0))
+  assert np.abs(render(zeroed, 0.3) - render(random, 0.3)).max() > 1e-4

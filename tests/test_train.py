@@ -221,6 +221,9 @@ def test_render_splits_a_motion_exposure_into_parts(blender_scene, tmp_path):
   np.testing.assert_allclose(sweep[2], one, atol=1)
   distances = [np.abs(frame - sharp).mean() for frame in sweep]
   assert distances[0] < distances[1] < distances[2], distances
+  frames = json.loads((tmp_path / 'sweep' / 'timing.json').read_text())['frames']
+  np.testing.assert_allclose([f['motion'] for f in frames],
+                             np.outer([0, 0.5, 1], [0.02, 0, 0.03, 0.2, 0.1, 0]), rtol=1e-6)
 
 
 def _complete_steps(run_dir) -> list[int]:
