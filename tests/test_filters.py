@@ -69,8 +69,10 @@ def test_model_without_filters_has_no_conditioning_inputs(lens):
   rays = _rays(4)
   plain = models.Model(num_prop_samples=8, num_nerf_samples=4)
   filtered = plain.clone(filters=(lens,))
-  p_plain = plain.init(jax.random.PRNGKey(0), None, rays, 1.0)['params']
-  p_lens = filtered.init(jax.random.PRNGKey(0), None, lens.identity_params(rays), 1.0)['params']
+  # Shapes only: traced, not run.
+  p_plain = jax.eval_shape(lambda: plain.init(jax.random.PRNGKey(0), None, rays, 1.0))['params']
+  p_lens = jax.eval_shape(lambda: filtered.init(
+      jax.random.PRNGKey(0), None, lens.identity_params(rays), 1.0))['params']
   for mlp in ('NerfMLP', 'PropMLP'):  # The lens reaches every level, proposal included.
     assert 'conditioning_0' not in p_plain[mlp]
     assert p_lens[mlp]['conditioning_0']['kernel'].shape[0] == lens.num_features
@@ -370,7 +372,8 @@ def test_blurred_view_density_leaves_sharp_renders_alone(lens):
                        blurred_view_density=True)
   params = model.init(jax.random.PRNGKey(0), None, lens.identity_params(rays), 1.0)['params']
   plain = models.Model(num_prop_samples=8, num_nerf_samples=4, filters=(lens,))
-  plain_params = plain.init(jax.random.PRNGKey(0), None, lens.identity_params(rays), 1.0)['params']
+  plain_params = jax.eval_shape(lambda: plain.init(
+      jax.random.PRNGKey(0), None, lens.identity_params(rays), 1.0))['params']
   extra = (params['NerfMLP']['Dense_0']['kernel'].shape[0]
            - plain_params['NerfMLP']['Dense_0']['kernel'].shape[0])
   assert extra == 4
@@ -380,7 +383,8 @@ def test_blurred_view_density_leaves_sharp_renders_alone(lens):
     return {mlp: {**p, 'Dense_0': {**p['Dense_0'], 'kernel': edit(p['Dense_0']['kernel'])}}
             if mlp in ('NerfMLP', 'PropMLP') else p for mlp, p in params.items()}
   with_lens = lambda a: rays.replace(lens=np.broadcast_to(np.float32([3.0, a]), (32, 2)))
-  render = lambda p, a: np.asarray(train_utils.make_render_fn(model, p)(with_lens(a))['rgb'])
+  one_evaluation = jax.jit(lambda p, r: model.apply({'params': p}, None, r, 1.0)[-1]['rgb'])
+  render = lambda p, a: np.asarray(one_evaluation(p, with_lens(a)))  # One compilation.
   zeroed, random = with_extra_weights(0.0), with_extra_weights(3.0)
   np.testing.assert_array_equal(render(zeroed, 0.0), render(random, 0.0))
   assert np.abs(render(zeroed, 0.3) - render(random, 0.3)).max() > 1e-4
