@@ -150,7 +150,6 @@ def overheads(variants: dict[str, list[Variant]]) -> dict:
     for what in ('render', 'step'):
       for cost in COSTS:
         entry[f'{what}_{cost}'] = first.costs[what][cost]
-    for what in ('render', 'step'):
       entry[f'{what}_build_ratios'] = [
           median(np.array(getattr(v, f'{what}_seconds')) / plain_mean[what]) - 1 for v in builds]
       if name != 'plain':
@@ -260,7 +259,8 @@ def write_plot(path: str, summary: dict) -> None:
 
 
 def within_2_percent(overheads: list[float | None]) -> bool | None:
-  """Whether every overhead is within +-2%; None (unknown) if XLA reported any cost as None."""
+  """Whether every overhead (a fraction) is within +-2%; None (unknown) if any is None (a cost
+  XLA did not report)."""
   if any(o is None for o in overheads):
     return None
   return all(abs(o) <= 0.02 for o in overheads)
@@ -298,8 +298,8 @@ def main() -> None:
       'steps_per_round': args.steps_per_round, 'batch_size': plain.config.batch_size,
       'image_size': 'x'.join(str(n) for n in plain.view.origins.shape[:2]),
       'features': features,
-      'all_within_2_percent': all(abs(features[n]['render_overhead']) <= 0.02
-                                  and abs(features[n]['step_overhead']) <= 0.02 for n in checked),
+      'all_within_2_percent': within_2_percent(
+          [features[n][f'{what}_overhead'] for n in checked for what in ('render', 'step')]),
       'all_costs_within_2_percent': within_2_percent(
           [features[n].get(f'{what}_{cost}_overhead')
            for n in checked for what in ('render', 'step') for cost in COSTS]),

@@ -166,6 +166,9 @@ def benchmark_filter(name: str, args: argparse.Namespace) -> dict:
   ours_fn = train_utils.make_render_fn(model, params)
   parts_fns = {k: train_utils.make_exposure_parts_render_fn(model, params, k)
                for k in (args.motion_parts if name == 'motion' else [])}
+  # Built once for every setting: each make_*_fn jit-compiles its own function.
+  mc_fns = {n: train_utils.make_monte_carlo_render_fn(model, params, (kernel,), n, seed=n)
+            for n in args.mc}
 
   per_setting = []
   for setting in settings:
@@ -182,8 +185,7 @@ def benchmark_filter(name: str, args: argparse.Namespace) -> dict:
     if parts_fns:
       entry['exposure_parts'] = {k: evaluation.time_and_score(fn, views, gt, chunk)
                                  for k, fn in parts_fns.items()}
-    for n in args.mc:
-      mc_fn = train_utils.make_monte_carlo_render_fn(model, params, (kernel,), n, seed=n)
+    for n, mc_fn in mc_fns.items():
       entry['monte_carlo'][n] = evaluation.time_and_score(mc_fn, views, gt, chunk)
     entry.update(speedup(entry['ours'], entry['monte_carlo']))
     per_setting.append(entry)

@@ -1,0 +1,60 @@
+"""The benchmarks' arithmetic (no rendering): speed-up at equal PSNR, feature overheads and their
+2% verdicts, and blur_quality's like-for-like table."""
+
+import os
+import sys
+import types
+
+import pytest
+
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))),
+                                'benchmarks'))
+import blur_quality  # noqa: E402
+import cost_of_features  # noqa: E402
+import time_vs_error  # noqa: E402
+
+
+def test_speedup_interpolates_monte_carlo_in_log_time():
+  # MC: 30 dB at 1 s, 34 dB at 4 s. Ours 32 dB at 0.1 s: MC needs exp(mean of logs) = 2 s.
+  mc = {1: {'psnr': 30.0, 'seconds_per_image': 1.0}, 4: {'psnr': 34.0, 'seconds_per_image': 4.0}}
+  result = time_vs_error.speedup({'psnr': 32.0, 'seconds_per_image': 0.1}, mc)
+  assert result['speedup_vs_mc_at_equal_psnr'] == pytest.approx(20.0)
+  never = time_vs_error.speedup({'psnr': 35.0, 'seconds_per_image': 0.1}, mc)
+  assert never['speedup_vs_mc_at_equal_psnr'] is None and '> 40x' in never['reason']
+
+
+def test_within_2_percent_is_unknown_when_a_cost_is_missing():
+  assert cost_of_features.within_2_percent([0.01, -0.02, 0.0]) is True
+  assert cost_of_features.within_2_percent([0.01, 0.025]) is False
+  assert cost_of_features.within_2_percent([0.01, None]) is None
+
+
+def _variant(seconds: float, flops: float, bytes_: float) -> types.SimpleNamespace:
+  costs = {'flops': flops, 'bytes': bytes_}
+  return types.SimpleNamespace(render_seconds=[seconds, 2 * seconds],
+                               step_seconds=[seconds, 2 * seconds],
+                               costs={'render': costs, 'step': dict(costs)})
+
+
+def test_overheads_are_ratios_to_the_plain_builds_per_round():
+  variants = {'plain': [_variant(1.0, 100.0, 1000.0), _variant(1.0, 100.0, 1000.0)],
+              'lens': [_variant(1.1, 101.0, 1030.0), _variant(1.3, 101.0, 1030.0)]}
+  lens = cost_of_features.overheads(variants)['lens']
+  assert lens['render_build_ratios'] == pytest.approx([0.1, 0.3])
+  assert lens['render_overhead'] == pytest.approx(0.2)
+  assert lens['step_flops_overhead'] == pytest.approx(0.01)
+  assert lens['render_bytes_overhead'] == pytest.approx(0.03)
+
+
+def _setting(name: str, mc_views: int) -> dict:
+  return {'setting': name, 'ours': {'psnr': 30.5, 'psnr_per_view': [30.0, 31.0]},
+          'monte_carlo': {16: {'psnr': 33.0, 'views': mc_views, 'ours_psnr_same_views': 30.0,
+                               'parts_psnr_same_views': {2: 32.0}}}}
+
+
+def test_same_views_table_only_when_monte_carlo_scored_fewer_views():
+  assert blur_quality.same_views_table([_setting('s0', 2)], [2]) == []
+  lines = blur_quality.same_views_table([_setting('s0', 1), _setting('s1', 1)], [2])
+  assert lines[-2:] == ['| s0 | 1 | 16 | 33.00 | 30.00 | 32.00 |',
+                        '| s1 | 1 | 16 | 33.00 | 30.00 | 32.00 |']
+  assert blur_quality.mean_of_first(_setting('s0', 1)['ours'], 1) == 30.0
