@@ -247,10 +247,6 @@ class Model(nn.Module):
       scale (`blur_scale`, 0 for a sharp sample, so sharp density stays view-independent). A
       blurred occluder must become as transparent as the share of its footprint it covers,
       and the density that does so depends on how thick the occluder is along the ray.
-    blurred_shape_density: with filters, the density trunk of a blurred sample also takes
-      b * C / tr(C) (6 entries, `blur_shape`), C the filters' world covariance at the sample:
-      the direction a streak or a lens beam spreads in, which decides how an occluder's edge
-      is crossed (0 for a sharp sample).
     grid_box: ((lo), (hi)), the world box a grid encoding spans in a bounded scene (scene units;
       `train_utils.construct_model` sets it to the training rays' frustums, padded). Unused by
       IPE MLPs; a contracted scene's grid spans `CONTRACTED_BOX`. A trained model keeps the box
@@ -268,7 +264,6 @@ class Model(nn.Module):
   background: tuple[float, float, float] = (1.0, 1.0, 1.0)
   filters: tuple = ()
   blurred_view_density: bool = False
-  blurred_shape_density: bool = False
   grid_box: tuple | None = None
 
   @nn.compact
@@ -327,15 +322,10 @@ class Model(nn.Module):
     sample_features = None
     if self.filters:
       filter_covs = sum(f.covariance(rays, t_mean, t_var, means) for f in self.filters)
-      if self.blurred_view_density or self.blurred_shape_density:
+      if self.blurred_view_density:
         b = blur_scale(covs, filter_covs, rays.directions)[..., None]  # [R, S, 1]
-        extra = []
-        if self.blurred_view_density:
-          extra += [b, b * rays.viewdirs[:, None, :]]
-        if self.blurred_shape_density:
-          extra.append(b * blur_shape(filter_covs))
-        extra = jnp.concatenate(extra, -1)
-        sample_features = extra.reshape(-1, extra.shape[-1])
+        sample_features = jnp.concatenate(
+            [b, b * rays.viewdirs[:, None, :]], -1).reshape(-1, 4)
       covs = covs + filter_covs
     if self.contract_scene:
       means, covs = coord.track_linearize(coord.contract, means, covs)
@@ -369,15 +359,6 @@ def blur_scale(frustum_covs: jax.Array, filter_covs: jax.Array,
     along = jnp.einsum('ri,rsij,rj->rs', unit, c, unit)
     return jnp.trace(c, axis1=-2, axis2=-1) - along
   return jnp.log1p(across(filter_covs) / jnp.maximum(across(frustum_covs), 1e-20))
-
-
-def blur_shape(filter_covs: jax.Array) -> jax.Array:
-  """C / tr(C) [..., 6] (entries xx, xy, xz, yy, yz, zz) of world covariances C [..., 3, 3]: the
-  shape of a blur without its size (blind to a streak's sign, like the blur); 0 where C = 0."""
-  rows, cols = np.triu_indices(3)
-  trace = jnp.trace(filter_covs, axis1=-2, axis2=-1)[..., None]
-  entries = filter_covs[..., rows, cols]
-  return jnp.where(trace > 0, entries / jnp.where(trace > 0, trace, 1.0), 0.0)
 
 
 def render_image(

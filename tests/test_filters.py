@@ -363,41 +363,23 @@ def test_blur_scale_is_the_log_ratio_of_the_variances_across_the_ray():
                                 0.0)
 
 
-def test_blur_shape_is_the_covariance_over_its_trace():
-  """b * C / tr(C) needs C's shape without its size: a streak u u^T gives the entries of u u^T
-  whatever its length and sign; C = 0 gives 0 (not nan)."""
-  u = jnp.array([0.6, 0.0, -0.8])
-  streak = 5.0 * jnp.outer(u, u)
-  expected = np.outer(u, u)[np.triu_indices(3)]
-  np.testing.assert_allclose(np.asarray(models.blur_shape(streak)), expected, atol=1e-7)
-  np.testing.assert_allclose(np.asarray(models.blur_shape(1e-9 * jnp.outer(-u, -u))), expected,
-                             atol=1e-6)
-  zero = jnp.zeros((2, 3, 3))
-  np.testing.assert_array_equal(np.asarray(models.blur_shape(zero)), 0.0)
-  grad = jax.grad(lambda c: models.blur_shape(c).sum())(zero)
-  assert np.isfinite(np.asarray(grad)).all()
-
-
-@pytest.mark.parametrize('view, shape, extra_inputs', [(True, False, 4), (False, True, 6),
-                                                       (True, True, 10)])
-def test_blurred_density_inputs_leave_sharp_renders_alone(lens, view, shape, extra_inputs):
-  """With Model.blurred_view_density (b and b * viewdir) and/or Model.blurred_shape_density
-  (b * C / tr C), the density trunk's extra inputs are zero on a sharp ray, so any weights on
-  them give the same sharp render; on a blurred ray they change it."""
+def test_blurred_view_density_leaves_sharp_renders_alone(lens):
+  """With Model.blurred_view_density, the density trunk's extra inputs are the blur scale b and
+  b * viewdir: zero on a sharp ray, so any weights on them give the same sharp render; on a
+  blurred ray they change it."""
   rays = _rays(32)
   model = models.Model(num_prop_samples=8, num_nerf_samples=4, filters=(lens,),
-                       blurred_view_density=view, blurred_shape_density=shape)
+                       blurred_view_density=True)
   params = model.init(jax.random.PRNGKey(0), None, lens.identity_params(rays), 1.0)['params']
   plain = models.Model(num_prop_samples=8, num_nerf_samples=4, filters=(lens,))
   plain_params = jax.eval_shape(lambda: plain.init(
       jax.random.PRNGKey(0), None, lens.identity_params(rays), 1.0))['params']
   extra = (params['NerfMLP']['Dense_0']['kernel'].shape[0]
            - plain_params['NerfMLP']['Dense_0']['kernel'].shape[0])
-  assert extra == extra_inputs
+  assert extra == 4
   def with_extra_weights(scale):
     def edit(kernel):
-      rows = kernel[-extra:]
-      return kernel.at[-extra:].set(scale * jax.random.normal(jax.random.PRNGKey(1), rows.shape))
+      return kernel.at[-4:].set(scale * jax.random.normal(jax.random.PRNGKey(1), kernel[-4:].shape))
     return {mlp: {**p, 'Dense_0': {**p['Dense_0'], 'kernel': edit(p['Dense_0']['kernel'])}}
             if mlp in ('NerfMLP', 'PropMLP') else p for mlp, p in params.items()}
   with_lens = lambda a: rays.replace(lens=np.broadcast_to(np.float32([3.0, a]), (32, 2)))
