@@ -83,10 +83,13 @@ class LensFilter(_SceneBoundFilter):
       render stays as good as a plain model's.
     near, far (from the base class): the focus prior (F uniform in disparity 1/F over
       [near, far], where blur changes evenly) and the encoding use them.
+    encoding_min_angle: radians; the angular aperture below which the conditioning feature
+      stays near a pinhole's (`ipe_filters.encode_lens`'s min_angle).
   """
   aperture_shape: str = 'gaussian'
   aperture_range: tuple[float, float] = (0.01, 0.4)
   sharp_fraction: float = 0.5
+  encoding_min_angle: float = 1e-4
   field = 'lens'
   num_features = 2
   perturb_order = 1  # After motion: the lens point lies in the moved camera's lens plane.
@@ -132,7 +135,7 @@ class LensFilter(_SceneBoundFilter):
 
   def features(self, rays: Rays) -> jax.Array:
     return ipe_filters.encode_lens(rays.lens[..., :1], rays.lens[..., 1:], self.near, self.far,
-                                   self.aperture_shape)
+                                   self.aperture_shape, min_angle=self.encoding_min_angle)
 
   def prior_blur_px(self, focal_px: float) -> tuple[PriorBlur, ...]:
     """For the prior's smallest and largest aperture, the most blur any focus depth in [near,
