@@ -19,7 +19,9 @@ instead averages N lens rays per pixel through the same model's sharp mode (any 
 motion (--motion, a twist per exposure in the camera frame) works the same way with a model
 trained with a motion filter (configs/motion.gin), and combines with the lens flags;
 --exposure_parts K splits the exposure into K equal parts, each rendered in one evaluation with
-its part of the motion, and averages them: K evaluations per pixel, for long streaks.
+its part of the motion, and averages them: K evaluations per pixel, for long streaks;
+--aperture_parts K (4 or 9) does the same for a Gaussian aperture: K narrower apertures around K
+lens points, each one evaluation, averaged with Gauss-Hermite weights.
 
 Frames are DIR/{index:03d}.png in view (or path, or sweep) order; a path or sweep also gives
 DIR/video.mp4, a sweep DIR/contact_sheet.png with the settings labelled. DIR/timing.json holds
@@ -79,6 +81,10 @@ def parse_args(argv: list[str]) -> argparse.Namespace:
                       help='with --motion: split the exposure into K equal parts, each rendered '
                       'in one evaluation with its part of the motion, and average them (K '
                       'evaluations per pixel; sharper occluder edges on long streaks)')
+  parser.add_argument('--aperture_parts', type=int, default=1, metavar='K',
+                      help='with --aperture (Gaussian): render the aperture as K = 4 or 9 '
+                      'narrower ones around K lens points, each in one evaluation, and average '
+                      'them (K evaluations per pixel; sharper occluder edges at large blur)')
   parser.add_argument('--sweep', choices=['focus', 'aperture', 'motion'], default=None,
                       help='render the first view over a range of focus depths, apertures, or '
                       'exposure lengths (motion: the twist scaled from 0 to --motion)')
@@ -96,6 +102,13 @@ def parse_args(argv: list[str]) -> argparse.Namespace:
   if args.exposure_parts > 1 and (args.mc_samples or args.motion is None):
     raise cli.flag_error('--exposure_parts', 'splits the exposure of a --motion rendered in one '
                          'evaluation per part: needs --motion and no --mc_samples')
+  if args.aperture_parts not in (1, 4, 9):
+    raise cli.flag_error('--aperture_parts', f'must be 1, 4 or 9, got {args.aperture_parts}')
+  if args.aperture_parts > 1 and (args.mc_samples or args.aperture <= 0
+                                  or args.exposure_parts > 1):
+    raise cli.flag_error('--aperture_parts', 'splits the aperture of an --aperture rendered in '
+                         'one evaluation per part: needs --aperture > 0, no --mc_samples and no '
+                         '--exposure_parts')
   if not np.isfinite(args.aperture) or args.aperture < 0:
     raise cli.flag_error('--aperture', f'must be finite and >= 0, got {args.aperture}')
   if args.focus is not None and not (np.isfinite(args.focus) and args.focus > 0):
@@ -159,6 +172,11 @@ def main(argv: list[str]) -> None:
       raise cli.flag_error('--exposure_parts', 'this model was trained without a MotionFilter '
                            '(see configs/motion.gin)')
     render_fn = train_utils.make_exposure_parts_render_fn(model, params, args.exposure_parts)
+  if args.aperture_parts > 1:
+    if lens not in model.filters or lens.aperture_shape != 'gaussian':
+      raise cli.flag_error('--aperture_parts', 'needs a model trained with a Gaussian-aperture '
+                           'LensFilter (see configs/dof.gin)')
+    render_fn = train_utils.make_aperture_parts_render_fn(model, params, args.aperture_parts)
 
   jobs = [with_motion(with_lens(rays, s.focus, s.aperture, split), s.twist, split)
           for s in settings for rays in views]
@@ -167,8 +185,9 @@ def main(argv: list[str]) -> None:
                 aperture=settings[0].aperture if len(settings) == 1 else None,
                 aperture_shape=lens.aperture_shape, motion=args.twist.tolist(),
                 mc_samples=args.mc_samples, exposure_parts=args.exposure_parts,
+                aperture_parts=args.aperture_parts,
                 evaluations_per_pixel=(max(1, args.mc_samples) * args.exposure_parts
-                                       if kernels else 1))
+                                       * args.aperture_parts if kernels else 1))
   if args.sweep:  # Each frame's own setting (dataset units).
     timing['frames'] = [{'focus': s.focus, 'aperture': s.aperture, 'motion': s.twist.tolist(),
                          'label': s.label} for s in settings]

@@ -10,8 +10,10 @@ averages), renders the test views (a) once per pixel with the filter's parameter
 and (b) by Monte Carlo with N kernel samples (lens rays or poses along the exposure) per pixel
 through the same model's sharp mode, and scores both against the ground truth (PSNR, SSIM on
 8-bit sRGB). Sharp renders of the same views are timed in the same run, for the one-evaluation /
-sharp time ratio. With --parts K,.. (motion) also (c) the exposure split into K parts, each
-rendered in one evaluation (train_utils.make_exposure_parts_render_fn). Writes
+sharp time ratio. With --parts K,.. also (c) the kernel split into K parts, each rendered in
+one evaluation: motion (and both): the exposure in K equal parts
+(train_utils.make_exposure_parts_render_fn); lens: the Gaussian aperture as a mixture of K = 4 or
+9 narrower ones (train_utils.make_aperture_parts_render_fn). Writes
 results/<name>.json, .md and .png (PSNR against seconds per image), and <name>_views.png: each
 setting's first test view, ground truth beside every method (Monte Carlo up to N = 16).
 """
@@ -38,6 +40,13 @@ from internal import train_utils
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 RESULTS = os.path.join(REPO, 'benchmarks', 'results')
 KIND_OF_SHAPE = {'gaussian': 'gaussian_aperture', 'disk': 'thinlens_disk'}
+# Where a setting's entry keeps its parts' scores, by --filter (the lens splits the aperture).
+PARTS_KEY = {'lens': 'aperture_parts', 'motion': 'exposure_parts', 'both': 'exposure_parts'}
+
+
+def parts_of(entry: dict) -> dict:
+  """A setting entry's parts' scores by K (aperture or exposure parts; {} if none)."""
+  return entry.get('aperture_parts') or entry.get('exposure_parts') or {}
 
 
 def main() -> None:
@@ -49,8 +58,9 @@ def main() -> None:
                       help='both: lens and motion together (a model with both filters)')
   parser.add_argument('--mc', default='1,4,16,64,256', help='Monte Carlo rays per pixel')
   parser.add_argument('--parts', default='',
-                      help='motion: also render with the exposure split into K parts, each in '
-                      'one evaluation (K evaluations per pixel), e.g. 2,4')
+                      help='also render with the kernel split into K parts, each in one '
+                      'evaluation (K evaluations per pixel): motion, the exposure (e.g. 2,4); '
+                      'lens, the Gaussian aperture (4,9)')
   parser.add_argument('--mc_large_views', type=int, default=2,
                       help='views scored for N >= 64 (all views for smaller N)')
   args = parser.parse_args()
@@ -67,10 +77,11 @@ def main() -> None:
   sharp = evaluation.time_and_score(sharp_fn, sharp_views, split.images, chunk)
 
   parts = [int(k) for k in args.parts.split(',') if k]
-  if parts and args.filter == 'lens':
-    raise SystemExit('--parts: splits a motion exposure; give --filter motion or both')
+  parts_key = PARTS_KEY[args.filter]
+  make_parts_fn = (train_utils.make_aperture_parts_render_fn if args.filter == 'lens'
+                   else train_utils.make_exposure_parts_render_fn)
   # Built once: each make_*_fn jit-compiles its own function.
-  parts_fns = {k: train_utils.make_exposure_parts_render_fn(model, params, k) for k in parts}
+  parts_fns = {k: make_parts_fn(model, params, k) for k in parts}
   mc_fns = {n: train_utils.make_monte_carlo_render_fn(model, params, kernels, n, seed=n)
             for n in (int(x) for x in args.mc.split(','))}
   results, figure_rows = [], []
@@ -88,7 +99,7 @@ def main() -> None:
              'time_ratio_vs_sharp': one['seconds_per_image'] / sharp_again['seconds_per_image'],
              'monte_carlo': {}}
     if parts_fns:
-      entry['exposure_parts'] = {k: score(f'{k} parts', fn) for k, fn in parts_fns.items()}
+      entry[parts_key] = {k: score(f'{k} parts', fn) for k, fn in parts_fns.items()}
     for n, mc_fn in mc_fns.items():
       k = len(views) if n < 64 else args.mc_large_views
       entry['monte_carlo'][n] = dict(score(f'MC {n}', mc_fn, k), views=k)
@@ -96,7 +107,7 @@ def main() -> None:
       entry['monte_carlo'][n]['ours_psnr_same_views'] = mean_of_first(one, k)
       if parts_fns:
         entry['monte_carlo'][n]['parts_psnr_same_views'] = {
-            p: mean_of_first(scores, k) for p, scores in entry['exposure_parts'].items()}
+            p: mean_of_first(scores, k) for p, scores in entry[parts_key].items()}
     results.append(entry)
     figure_rows.append(first_view_row(setting['name'], gt[0], {
         label: images[0] for label, images in rendered.items()
@@ -185,7 +196,7 @@ def parameters(setting: dict) -> str:
 
 def write_table(path: str, summary: dict) -> None:
   mcs = list(summary['settings'][0]['monte_carlo'])
-  parts = list(summary['settings'][0].get('exposure_parts', {}))
+  parts = list(parts_of(summary['settings'][0]))
   what = {'lens': f'{summary["aperture_shape"]} aperture', 'motion': 'camera motion',
           'both': f'{summary["aperture_shape"]} aperture and camera motion'}[summary['filter']]
   run = ' '.join(summary['configs'] + summary.get('bindings', []))
@@ -200,7 +211,7 @@ def write_table(path: str, summary: dict) -> None:
   for e in summary['settings']:
     lines.append(f'| {e["setting"]} | {e["parameters"]} | {e["blur_px"]} | '
                  f'{e["ours"]["psnr"]:.2f} | '
-                 + ''.join(f'{e["exposure_parts"][k]["psnr"]:.2f} | ' for k in parts)
+                 + ''.join(f'{parts_of(e)[k]["psnr"]:.2f} | ' for k in parts)
                  + ' | '.join(f'{e["monte_carlo"][n]["psnr"]:.2f}' for n in mcs)
                  + f' | {e["time_ratio_vs_sharp"]:.3f} |')
   lines += same_views_table(summary['settings'], parts)
@@ -236,11 +247,11 @@ def write_plot(path: str, summary: dict) -> None:
     mc = e['monte_carlo']
     ax.plot([mc[n]['seconds_per_image'] for n in mc], [mc[n]['psnr'] for n in mc], 'o-',
             color=colour, alpha=0.6, label=f'{e["setting"]} MC')
-    ours = [e['ours']] + list(e.get('exposure_parts', {}).values())
+    ours = [e['ours']] + list(parts_of(e).values())
     ax.plot([o['seconds_per_image'] for o in ours], [o['psnr'] for o in ours], '*-',
             color=colour, markersize=12,
-            label=f'{e["setting"]} ours' + (' (1, ' + ', '.join(map(str, e['exposure_parts']))
-                                             + ' parts)' if 'exposure_parts' in e else ''))
+            label=f'{e["setting"]} ours' + (' (1, ' + ', '.join(map(str, parts_of(e)))
+                                             + ' parts)' if parts_of(e) else ''))
   ax.set_xscale('log')
   ax.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())  # Unlabelled minor ticks.
   ax.set_xlabel('seconds per image (log)')

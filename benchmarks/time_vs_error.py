@@ -19,8 +19,10 @@ setting, renders the test views with
   (c) a post-process: the sharp render blurred by splatting each pixel along its rendered depth's
       kernel (internal/depth_blur.py), timed with the sharp render it needs;
   (d) the same filtered training with the L2 loss instead of the filtered MLE loss;
-  (e) motion: ours with the exposure split into K parts (--motion_parts), each part rendered in
-      one evaluation with its own shorter blur: K evaluations per pixel;
+  (e) ours with the kernel split into K parts, each part rendered in one evaluation with its
+      own smaller blur: K evaluations per pixel (motion: the exposure in K equal parts,
+      --motion_parts; depth of field: the Gaussian aperture as K = 4 or 9 narrower ones,
+      --dof_parts);
 and scores each against the ground truth (PSNR, SSIM on 8-bit sRGB), timing it (median seconds
 per image, compilation excluded). `speedup_vs_mc_at_equal_psnr` is the Monte Carlo time needed to
 reach our PSNR (interpolated linearly in PSNR against log time on its curve of means over the
@@ -52,13 +54,18 @@ REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 RESULTS = os.path.join(REPO, 'benchmarks', 'results')
 
 # Per filter: the kernel type, the ground-truth kind, defaults, and the settings of --quick.
+# parts: what the kernel is split into (`parts_key` in the JSON, `word` in the table).
 FILTERS = {
     'dof': dict(kernel=filters.LensFilter, kind='gaussian_aperture', configs='configs/dof.gin',
                 checkpoint='runs/dof', l2_checkpoint='runs/dof_l2',
-                quick_settings=('dof_gauss_s1', 'dof_gauss_s4')),
+                quick_settings=('dof_gauss_s1', 'dof_gauss_s4'),
+                parts_key='aperture_parts', parts_word='aperture',
+                make_parts_fn=train_utils.make_aperture_parts_render_fn),
     'motion': dict(kernel=filters.MotionFilter, kind='motion', configs='configs/motion.gin',
                    checkpoint='runs/motion', l2_checkpoint='runs/motion_l2',
-                   quick_settings=('motion_s1', 'motion_s2')),
+                   quick_settings=('motion_s1', 'motion_s2'),
+                   parts_key='exposure_parts', parts_word='exposure',
+                   make_parts_fn=train_utils.make_exposure_parts_render_fn),
 }
 POSTPROCESS_SAMPLES = 256  # Lens points or exposure times splatted per pixel.
 
@@ -75,6 +82,9 @@ def parse_args() -> argparse.Namespace:
   parser.add_argument('--motion_parts', default='2,4',
                       help='motion: also render with the exposure split into K parts, each in '
                       'one evaluation (K evaluations per pixel); "" for none')
+  parser.add_argument('--dof_parts', default='4,9',
+                      help='depth of field: also render with the Gaussian aperture split into K '
+                      '= 4 or 9 parts, each in one evaluation; "" for none')
   parser.add_argument('--gin_bindings', action='append', default=[],
                       help='extra gin bindings for every model (e.g. a full-size data_dir)')
   for name, spec in FILTERS.items():
@@ -86,6 +96,7 @@ def parse_args() -> argparse.Namespace:
   args.mc = [int(n) for n in (args.mc or ('1,2,4,8,16,32,64' if args.quick
                                           else '1,2,4,8,16,32,64,128,256')).split(',')]
   args.motion_parts = [int(k) for k in args.motion_parts.split(',') if k]
+  args.dof_parts = [int(k) for k in args.dof_parts.split(',') if k]
   args.views = args.views or (2 if args.quick else 4)
   if args.views < 2:
     parser.error('--views: needs at least 2 (the first view\'s time includes compilation)')
@@ -164,8 +175,8 @@ def benchmark_filter(name: str, args: argparse.Namespace) -> dict:
   chunk = config.render_chunk_size
   sharp_views = [split.rays(i) for i in range(args.views)]
   ours_fn = train_utils.make_render_fn(model, params)
-  parts_fns = {k: train_utils.make_exposure_parts_render_fn(model, params, k)
-               for k in (args.motion_parts if name == 'motion' else [])}
+  parts_key = spec['parts_key']
+  parts_fns = {k: spec['make_parts_fn'](model, params, k) for k in getattr(args, f'{name}_parts')}
   # Built once for every setting: each make_*_fn jit-compiles its own function.
   mc_fns = {n: train_utils.make_monte_carlo_render_fn(model, params, (kernel,), n, seed=n)
             for n in args.mc}
@@ -183,8 +194,8 @@ def benchmark_filter(name: str, args: argparse.Namespace) -> dict:
     if l2_fn is not None:
       entry['l2_loss'] = evaluation.time_and_score(l2_fn, views, gt, chunk)
     if parts_fns:
-      entry['exposure_parts'] = {k: evaluation.time_and_score(fn, views, gt, chunk)
-                                 for k, fn in parts_fns.items()}
+      entry[parts_key] = {k: evaluation.time_and_score(fn, views, gt, chunk)
+                          for k, fn in parts_fns.items()}
     for n, mc_fn in mc_fns.items():
       entry['monte_carlo'][n] = evaluation.time_and_score(mc_fn, views, gt, chunk)
     entry.update(speedup(entry['ours'], entry['monte_carlo']))
@@ -195,15 +206,15 @@ def benchmark_filter(name: str, args: argparse.Namespace) -> dict:
   means['monte_carlo'] = {n: mean_over([e['monte_carlo'] for e in per_setting], n)
                           for n in args.mc}
   if parts_fns:
-    means['exposure_parts'] = {k: mean_over([e['exposure_parts'] for e in per_setting], k)
-                               for k in parts_fns}
+    means[parts_key] = {k: mean_over([e[parts_key] for e in per_setting], k) for k in parts_fns}
   result = {'configs': getattr(args, f'{name}_configs'), 'step': step, 'l2_step': l2_step,
+            'parts_key': parts_key, 'parts_word': spec['parts_word'],
             'kernel': type(kernel).__name__, 'views': args.views,
             'settings': per_setting, 'mean': means,
             **speedup(means['ours'], means['monte_carlo'])}
   if parts_fns:
-    result['exposure_parts_speedup_vs_mc_at_equal_psnr'] = {
-        k: speedup(m, means['monte_carlo']) for k, m in means['exposure_parts'].items()}
+    result[f'{parts_key}_speedup_vs_mc_at_equal_psnr'] = {
+        k: speedup(m, means['monte_carlo']) for k, m in means[parts_key].items()}
   return result
 
 
@@ -234,8 +245,9 @@ def write_table(path: str, summary: dict) -> None:
         continue
       lines.append(f'| {label} | {means[key]["seconds_per_image"]:.3f} | '
                    f'{means[key]["psnr"]:.2f} | {means[key]["ssim"]:.4f} |')
-    for k, m in means.get('exposure_parts', {}).items():
-      lines.append(f'| ours, exposure in {k} parts ({k} evaluations) | '
+    parts_key, word = result['parts_key'], result['parts_word']
+    for k, m in means.get(parts_key, {}).items():
+      lines.append(f'| ours, {word} in {k} parts ({k} evaluations) | '
                    f'{m["seconds_per_image"]:.3f} | {m["psnr"]:.2f} | {m["ssim"]:.4f} |')
     for n, m in means['monte_carlo'].items():
       lines.append(f'| Monte Carlo N = {n} | {m["seconds_per_image"]:.3f} | {m["psnr"]:.2f} | '
@@ -243,9 +255,9 @@ def write_table(path: str, summary: dict) -> None:
     lines += ['', f'**speedup_vs_mc_at_equal_psnr: '
                   f'{"null" if ratio is None else f"{ratio:.1f}x"}**'
                   + (f' ({result["reason"]})' if result.get('reason') else ''), '']
-    for k, r in result.get('exposure_parts_speedup_vs_mc_at_equal_psnr', {}).items():
+    for k, r in result.get(f'{parts_key}_speedup_vs_mc_at_equal_psnr', {}).items():
       ratio_k = r['speedup_vs_mc_at_equal_psnr']
-      lines += [f'speedup at equal PSNR, exposure in {k} parts: '
+      lines += [f'speedup at equal PSNR, {word} in {k} parts: '
                 + ('null' if ratio_k is None else f'{ratio_k:.1f}x')
                 + (f' ({r["reason"]})' if r.get('reason') else ''), '']
     lines += ['| setting | ours PSNR | speedup vs MC at equal PSNR |', '|---|---:|---:|']
@@ -274,12 +286,13 @@ def write_plot(path: str, summary: dict) -> None:
         continue
       ax.plot([means[key]['seconds_per_image']], [means[key]['psnr']], marker, color=colour,
               markersize=size, label=METHOD_LABELS[key], linestyle='none')
-    parts = means.get('exposure_parts', {})
+    parts = means.get(result['parts_key'], {})
     if parts:
       points = [means['ours']] + list(parts.values())
       ax.plot([p['seconds_per_image'] for p in points], [p['psnr'] for p in points], '*--',
               color='C4', markersize=10,
-              label='ours, exposure in 1, ' + ', '.join(map(str, parts)) + ' parts')
+              label=f'ours, {result["parts_word"]} in 1, '
+              + ', '.join(map(str, parts)) + ' parts')
     ratio = result['speedup_vs_mc_at_equal_psnr']
     if ratio is not None:
       ax.axhline(means['ours']['psnr'], color='C3', lw=0.5, ls=':')

@@ -21,6 +21,7 @@ from typing import NamedTuple, Protocol
 import gin
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from internal import camera_utils
 from internal import errors
@@ -83,13 +84,10 @@ class LensFilter(_SceneBoundFilter):
       render stays as good as a plain model's.
     near, far (from the base class): the focus prior (F uniform in disparity 1/F over
       [near, far], where blur changes evenly) and the encoding use them.
-    encoding_min_angle: radians; the angular aperture below which the conditioning feature
-      stays near a pinhole's (`ipe_filters.encode_lens`'s min_angle).
   """
   aperture_shape: str = 'gaussian'
   aperture_range: tuple[float, float] = (0.01, 0.4)
   sharp_fraction: float = 0.5
-  encoding_min_angle: float = 1e-4
   field = 'lens'
   num_features = 2
   perturb_order = 1  # After motion: the lens point lies in the moved camera's lens plane.
@@ -135,7 +133,7 @@ class LensFilter(_SceneBoundFilter):
 
   def features(self, rays: Rays) -> jax.Array:
     return ipe_filters.encode_lens(rays.lens[..., :1], rays.lens[..., 1:], self.near, self.far,
-                                   self.aperture_shape, min_angle=self.encoding_min_angle)
+                                   self.aperture_shape)
 
   def prior_blur_px(self, focal_px: float) -> tuple[PriorBlur, ...]:
     """For the prior's smallest and largest aperture, the most blur any focus depth in [near,
@@ -247,6 +245,55 @@ def exposure_part(rays: Rays, index: jax.Array, num_parts: int) -> Rays:
   s_centre = (index + 0.5) / num_parts - 0.5
   moved = move_to_exposure_time(rays, jnp.full(rays.near.shape, s_centre, rays.near.dtype))
   return moved.replace(motion=rays.motion / num_parts)
+
+
+# Gauss-Hermite nodes and weights of N(0, 1) per axis, by nodes per axis (`aperture_parts`).
+_GAUSS_HERMITE = {1: ((0.0,), (1.0,)),
+                  2: ((-1.0, 1.0), (0.5, 0.5)),
+                  3: ((-3**0.5, 0.0, 3**0.5), (1 / 6, 2 / 3, 1 / 6))}
+# The share c of the aperture's second moment that the part centres carry, by nodes per axis:
+# neighbouring centres lie 2 residual stds apart (n = 2: 2 sqrt(c) = 2 sqrt(1 - c); n = 3:
+# sqrt(3 c) = 2 sqrt(1 - c)), close enough for each part's own blur to fill the gaps.
+_CENTRE_SHARE = {1: 0.0, 2: 1 / 2, 3: 4 / 7}
+
+
+class ApertureParts(NamedTuple):
+  """A Gaussian aperture N(0, A^2 I) as a mixture of K = n^2 narrower ones (`aperture_parts`)."""
+  nodes: np.ndarray     # [K, 2] lens-point centres in units of sqrt(centre_share) A, lens axes
+  weights: np.ndarray   # [K], sum 1
+  centre_share: float   # c: the centres' share of A^2; each part's aperture is sqrt(1 - c) A
+
+
+def aperture_parts(num_parts: int) -> ApertureParts:
+  """The parts of a Gaussian aperture: K = 1, 4 or 9 (n x n Gauss-Hermite nodes).
+
+  The lens point a ~ N(0, A^2 I) is written a = a_c + a_r with a_c ~ N(0, c A^2 I) and
+  a_r ~ N(0, (1 - c) A^2 I): a_c is integrated by the product Gauss-Hermite rule (exact for
+  polynomials of degree <= 2n - 1 in each axis), a_r by one filtered evaluation each. The
+  mixture has the aperture's mean and covariance exactly (and its higher moments only
+  approximately: n = 2 puts 2 c^2 A^4 too little in E[a_x^4]). K = 1 is the one evaluation.
+  """
+  n = round(num_parts**0.5)
+  if n * n != num_parts or n not in _GAUSS_HERMITE:
+    raise errors.FilteredNerfError(f'aperture parts: K must be 1, 4 or 9, got {num_parts}')
+  x, w = (np.asarray(v, np.float32) for v in _GAUSS_HERMITE[n])
+  nodes = np.stack(np.meshgrid(x, x, indexing='ij'), -1).reshape(-1, 2)
+  weights = np.outer(w, w).reshape(-1)
+  return ApertureParts(nodes, weights, _CENTRE_SHARE[n])
+
+
+def aperture_part(rays: Rays, node: jax.Array, centre_share: float) -> Rays:
+  """One part of a Gaussian aperture (`aperture_parts`), as rays a filtered model renders: the
+  chief ray moved through the lens point a_c = sqrt(c) A (node_x e_x + node_y e_y) and its
+  in-focus point o + F d (a pinhole camera at a_c with the same focus), with the aperture
+  sqrt(1 - c) A. Rays carry `lens` [..., 2] (scene units); node [2] may be traced."""
+  focus, aperture = rays.lens[..., :1], rays.lens[..., 1:]
+  lens_x, lens_y = rays.cam_rotation[..., :, 0], rays.cam_rotation[..., :, 1]
+  centre = aperture * centre_share**0.5 * (node[0] * lens_x + node[1] * lens_y)
+  origins, directions, viewdirs = ipe_filters.rays_through_lens(
+      rays.origins, rays.directions, centre, focus)
+  return rays.replace(origins=origins, directions=directions, viewdirs=viewdirs,
+                      lens=jnp.concatenate([focus, (1 - centre_share)**0.5 * aperture], -1))
 
 
 def _inverse(depth: float) -> float:

@@ -221,6 +221,21 @@ def _render_once(model: models.Model, params, rays: camera_utils.Rays) -> dict:
   return {k: out[k] for k in ('rgb', 'depth', 'acc')}
 
 
+def _weighted_parts_render_fn(model: models.Model, params, part: Callable, part_args: list,
+                              weights) -> Callable[[camera_utils.Rays], dict]:
+  """Renders `part(rays, arg)` for each arg in one evaluation each (one compilation) and
+  averages the outputs (rgb in linear RGB, depth, acc) with `weights` (sum 1)."""
+  @jax.jit
+  def one_part(rays, arg):
+    return _render_once(model, params, part(rays, arg))
+
+  def render_fn(rays):
+    outs = [one_part(rays, arg) for arg in part_args]
+    return jax.tree_util.tree_map(
+        lambda *xs: sum(float(w) * x for w, x in zip(weights, xs)), *outs)
+  return render_fn
+
+
 def make_exposure_parts_render_fn(
     model: models.Model, params, num_parts: int) -> Callable[[camera_utils.Rays], dict]:
   """Motion blur in `num_parts` evaluations per pixel: the exposure split into equal parts
@@ -234,15 +249,32 @@ def make_exposure_parts_render_fn(
         f'{[type(f).__name__ for f in model.filters]})')
   if num_parts < 1:
     raise errors.FilteredNerfError(f'exposure parts: need at least 1, got {num_parts}')
+  part = lambda rays, index: filters_lib.exposure_part(rays, index, num_parts)
+  return _weighted_parts_render_fn(model, params, part,
+                                   [jnp.float32(k) for k in range(num_parts)],
+                                   [1 / num_parts] * num_parts)
 
-  @jax.jit
-  def one_part(rays, index):
-    return _render_once(model, params, filters_lib.exposure_part(rays, index, num_parts))
 
-  def render_fn(rays):
-    outs = [one_part(rays, jnp.float32(k)) for k in range(num_parts)]
-    return jax.tree_util.tree_map(lambda *xs: sum(xs) / num_parts, *outs)
-  return render_fn
+def make_aperture_parts_render_fn(
+    model: models.Model, params, num_parts: int) -> Callable[[camera_utils.Rays], dict]:
+  """Depth of field in `num_parts` (1, 4 or 9) evaluations per pixel: the Gaussian aperture as
+  a mixture of narrower ones (`filters.aperture_parts`), each rendered in one evaluation from
+  its lens point with its own, narrower, blur, and averaged with the quadrature weights. K = 1
+  is `make_render_fn`. Rays must carry `lens`; the model must have a Gaussian-aperture lens
+  filter (a disk is no mixture of smaller disks)."""
+  lenses = [f for f in model.filters if isinstance(f, filters_lib.LensFilter)]
+  if not lenses:
+    raise errors.FilteredNerfError(
+        'aperture parts: the model has no LensFilter (Model.filters = '
+        f'{[type(f).__name__ for f in model.filters]})')
+  if lenses[0].aperture_shape != 'gaussian':
+    raise errors.FilteredNerfError(
+        f'aperture parts: need LensFilter.aperture_shape = "gaussian", got '
+        f'{lenses[0].aperture_shape!r} (a disk is no mixture of smaller disks)')
+  parts = filters_lib.aperture_parts(num_parts)
+  part = lambda rays, node: filters_lib.aperture_part(rays, node, parts.centre_share)
+  return _weighted_parts_render_fn(model, params, part, [jnp.asarray(n) for n in parts.nodes],
+                                   parts.weights)
 
 
 def make_monte_carlo_render_fn(

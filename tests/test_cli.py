@@ -143,6 +143,12 @@ BAD_INPUTS = {
         'render.py', ('--exposure_parts', 'needs --motion'), flags=('--exposure_parts', '4')),
     'zero --exposure_parts': BadInput('render.py', ('--exposure_parts', 'must be >= 1'),
                                       flags=('--exposure_parts', '0')),
+    '--aperture_parts without --aperture': BadInput(
+        'render.py', ('--aperture_parts', 'needs --aperture > 0'),
+        flags=('--aperture_parts', '4')),
+    '--aperture_parts not a square of 1-3': BadInput(
+        'render.py', ('--aperture_parts', 'must be 1, 4 or 9'),
+        flags=('--aperture_parts', '3', '--aperture', '0.1')),
     'zero --n_frames': BadInput('render.py', ('--n_frames', 'must be positive'),
                                 flags=('--path', 'orbit', '--n_frames', '0')),
     'zero --fps': BadInput('render.py', ('--fps', 'must be positive'), flags=('--fps', '0')),

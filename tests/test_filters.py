@@ -202,6 +202,54 @@ def test_exposure_parts_need_a_motion_filter(lens):
     train_utils.make_exposure_parts_render_fn(model, {}, 2)
 
 
+@pytest.mark.parametrize('num_parts', [1, 4, 9])
+def test_aperture_parts_have_the_whole_lens_blur_as_mean_and_covariance(lens, num_parts):
+  """At every depth, the parts' rays (weighted) pass through the chief ray's point on average,
+  and their spread about it plus each part's own lens covariance is the whole aperture's lens
+  covariance: the mixture has the aperture's first two moments exactly. Every part keeps the
+  focus, and its rays still meet the chief ray at the focus depth."""
+  rays = _rays(5).replace(lens=np.tile(np.float32([3.5, 0.2]), (5, 1)))
+  parts = filters.aperture_parts(num_parts)
+  np.testing.assert_allclose(parts.weights.sum(), 1.0, rtol=1e-6)
+  t = jnp.linspace(2.0, 6.0, 7)[None, :]
+  t_var = jnp.zeros_like(t)
+  point = lambda r: r.origins[:, None, :] + t[..., None] * r.directions[:, None, :]  # [R, T, 3]
+  whole = lens.covariance(rays, t, t_var, None)
+  chief = point(rays)
+  moved = [filters.aperture_part(rays, jnp.asarray(n), parts.centre_share) for n in parts.nodes]
+  mean = sum(w * point(m) for w, m in zip(parts.weights, moved))
+  np.testing.assert_allclose(mean, chief, atol=1e-5)
+  spread = sum(w * jnp.einsum('rti,rtj->rtij', point(m) - chief, point(m) - chief)
+               for w, m in zip(parts.weights, moved))
+  own = sum(w * lens.covariance(m, t, t_var, None) for w, m in zip(parts.weights, moved))
+  np.testing.assert_allclose(spread + own, whole, atol=1e-5 * float(np.abs(whole).max()))
+  at_focus = lambda r: r.origins + 3.5 * r.directions
+  for m in moved:
+    np.testing.assert_allclose(m.lens[:, 0], 3.5)
+    np.testing.assert_allclose(at_focus(m), at_focus(rays), atol=1e-5)
+  if num_parts > 1:
+    assert float(jnp.abs(spread).max()) > 0.1 * float(jnp.abs(whole).max())
+
+
+def test_aperture_parts_render_one_part_as_one_evaluation_and_need_a_gaussian_lens(lens):
+  from internal import errors
+  rays = _rays(32).replace(lens=np.tile(np.float32([3.0, 0.2]), (32, 1)))
+  model = models.Model(num_prop_samples=8, num_nerf_samples=4, filters=(lens,))
+  params = model.init(jax.random.PRNGKey(0), None, lens.identity_params(rays), 1.0)['params']
+  one_eval = train_utils.make_render_fn(model, params)(rays)['rgb']
+  one_part = train_utils.make_aperture_parts_render_fn(model, params, 1)(rays)['rgb']
+  np.testing.assert_allclose(one_part, one_eval, atol=1e-6)
+  four = train_utils.make_aperture_parts_render_fn(model, params, 4)(rays)['rgb']
+  assert np.abs(np.asarray(four) - np.asarray(one_eval)).max() > 1e-4
+  with pytest.raises(errors.FilteredNerfError, match='1, 4 or 9'):
+    filters.aperture_parts(3)
+  disk = filters.LensFilter(aperture_shape='disk').with_scene(2.0, 6.0, 1.0)
+  with pytest.raises(errors.FilteredNerfError, match='gaussian'):
+    train_utils.make_aperture_parts_render_fn(models.Model(filters=(disk,)), {}, 4)
+  with pytest.raises(errors.FilteredNerfError, match='LensFilter'):
+    train_utils.make_aperture_parts_render_fn(models.Model(filters=()), {}, 4)
+
+
 def test_motion_features_are_blind_to_the_twist_sign(motion):
   xi = np.float32([[0.01, -0.02, 0.015, 0.05, 0.02, -0.03]])
   rays = _rays(1)

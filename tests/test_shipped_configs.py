@@ -1,7 +1,7 @@
 """Every config in configs/ (the GPU ones included, which no CPU run trains) parses strictly,
 has the filters its name promises, builds its model, and traces a training step and every
-render path (one evaluation, Monte Carlo, exposure parts) on a scene of its data format; and
-the README lists every config file.
+render path (one evaluation, Monte Carlo, exposure and aperture parts) on a scene of its data
+format; and the README lists every config file.
 
 Tracing (jax.eval_shape) checks every binding, shape and filter path without compiling the
 full-size networks. Only the run's sizes are shrunk (`SHRUNK`: batch, image downsampling, render
@@ -70,6 +70,10 @@ def test_shipped_config_traces_a_training_step_and_its_renders(config_file, make
   if filters.MotionFilter in expected_filters(config_file):
     render_fns['exposure parts'] = lambda p: train_utils.make_exposure_parts_render_fn(
         model, p, 2)
+  if any(isinstance(f, filters.LensFilter) and f.aperture_shape == 'gaussian'
+         for f in model.filters):
+    render_fns['aperture parts'] = lambda p: train_utils.make_aperture_parts_render_fn(
+        model, p, 4)
   for name, make_fn in render_fns.items():
     rendered = jax.eval_shape(lambda p, r: make_fn(p)(r), state.params, rays)
     assert rendered['rgb'].shape == (8, 3), name
