@@ -64,6 +64,11 @@ def main() -> None:
   parser.add_argument('--mc_large_views', type=int, default=2,
                       help='views scored for N >= 64 (all views for smaller N)')
   args = parser.parse_args()
+  parts = [int(k) for k in args.parts.split(',') if k]
+  if args.filter == 'lens' and any(k not in (1, 4, 9) for k in parts):
+    raise SystemExit(f'--parts: the aperture splits into 1, 4 or 9 parts, got {args.parts}')
+  if any(k < 1 for k in parts):
+    raise SystemExit(f'--parts: need K >= 1, got {args.parts}')
   config = configs.load_config(args.gin_configs, args.gin_bindings)
   split = cli.load_split(config, 'test')
   model, params, step = cli.load_trained_model(config, split)
@@ -76,7 +81,6 @@ def main() -> None:
   sharp_views = base_views  # Rays without lens parameters render with the identity (A = 0).
   sharp = evaluation.time_and_score(sharp_fn, sharp_views, split.images, chunk)
 
-  parts = [int(k) for k in args.parts.split(',') if k]
   parts_key = PARTS_KEY[args.filter]
   make_parts_fn = (train_utils.make_aperture_parts_render_fn if args.filter == 'lens'
                    else train_utils.make_exposure_parts_render_fn)
@@ -221,7 +225,8 @@ def write_table(path: str, summary: dict) -> None:
 
 def same_views_table(settings: list[dict], parts: list) -> list[str]:
   """Markdown lines comparing, on only the views that the large Monte Carlo runs scored, each of
-  them with ours and the exposure parts on those views (nothing if every run scored every view)."""
+  them with ours and the parts (exposure or aperture) on those views (nothing if every run
+  scored every view)."""
   lines = []
   for n, mc in settings[0]['monte_carlo'].items():
     if 'psnr_per_view' in settings[0]['ours'] and mc['views'] < len(

@@ -273,7 +273,7 @@ def aperture_parts(num_parts: int) -> ApertureParts:
   mixture has the aperture's mean and covariance exactly (and its higher moments only
   approximately: n = 2 puts 2 c^2 A^4 too little in E[a_x^4]). K = 1 is the one evaluation.
   """
-  n = round(num_parts**0.5)
+  n = round(max(num_parts, 0)**0.5)
   if n * n != num_parts or n not in _GAUSS_HERMITE:
     raise errors.FilteredNerfError(f'aperture parts: K must be 1, 4 or 9, got {num_parts}')
   x, w = (np.asarray(v, np.float32) for v in _GAUSS_HERMITE[n])
@@ -286,14 +286,27 @@ def aperture_part(rays: Rays, node: jax.Array, centre_share: float) -> Rays:
   """One part of a Gaussian aperture (`aperture_parts`), as rays a filtered model renders: the
   chief ray moved through the lens point a_c = sqrt(c) A (node_x e_x + node_y e_y) and its
   in-focus point o + F d (a pinhole camera at a_c with the same focus), with the aperture
-  sqrt(1 - c) A. Rays carry `lens` [..., 2] (scene units); node [2] may be traced."""
+  sqrt(1 - c) A. Rays carry `lens` [..., 2] (scene units); node [2] may be traced.
+
+  Rays that also carry a twist xi = (omega, v) (camera frame) get it re-expressed about the
+  part's centre, v' = v + omega x a_c (camera frame): the lens point moves rigidly with the
+  camera, T0 exp(s xi^) [I, a_c] = (T0 [I, a_c]) exp(s xi'^), so the part's exposure is the
+  whole camera's, seen from a_c."""
   focus, aperture = rays.lens[..., :1], rays.lens[..., 1:]
   lens_x, lens_y = rays.cam_rotation[..., :, 0], rays.cam_rotation[..., :, 1]
-  centre = aperture * centre_share**0.5 * (node[0] * lens_x + node[1] * lens_y)
+  radius = aperture * centre_share**0.5
+  centre = radius * (node[0] * lens_x + node[1] * lens_y)
   origins, directions, viewdirs = ipe_filters.rays_through_lens(
       rays.origins, rays.directions, centre, focus)
-  return rays.replace(origins=origins, directions=directions, viewdirs=viewdirs,
+  part = rays.replace(origins=origins, directions=directions, viewdirs=viewdirs,
                       lens=jnp.concatenate([focus, (1 - centre_share)**0.5 * aperture], -1))
+  if rays.motion is None:  # Static: decided when tracing.
+    return part
+  omega, v = rays.motion[..., :3], rays.motion[..., 3:]
+  centre_cam = radius * jnp.concatenate(
+      [node[0] * jnp.ones_like(radius), node[1] * jnp.ones_like(radius),
+       jnp.zeros_like(radius)], -1)
+  return part.replace(motion=jnp.concatenate([omega, v + jnp.cross(omega, centre_cam)], -1))
 
 
 def _inverse(depth: float) -> float:

@@ -231,18 +231,53 @@ def test_aperture_parts_have_the_whole_lens_blur_as_mean_and_covariance(lens, nu
     assert float(jnp.abs(spread).max()) > 0.1 * float(jnp.abs(whole).max())
 
 
-def test_aperture_parts_render_one_part_as_one_evaluation_and_need_a_gaussian_lens(lens):
+def test_aperture_parts_of_a_moving_camera_move_with_it():
+  """With a twist on the rays, each part's exposure is the whole camera's exposure seen from
+  the part's lens point (rigidly attached): at every exposure time its origin is the moving
+  camera's centre plus the rotated lens offset, its rotation the camera's, and its ray still
+  meets the moving chief ray at the focus depth (exact exponentials)."""
+  xi = np.float32([0.05, -0.08, 0.04, 0.2, -0.1, 0.25])
+  focus, aperture = 3.5, 0.3
+  rays = _rays(4).replace(lens=np.tile(np.float32([focus, aperture]), (4, 1)),
+                          motion=np.tile(xi, (4, 1)))
+  parts = filters.aperture_parts(4)
+  at = lambda r, s: filters.move_to_exposure_time(r, jnp.full((4, 1), s))
+  for node in parts.nodes:
+    part = filters.aperture_part(rays, jnp.asarray(node), parts.centre_share)
+    offset_cam = aperture * parts.centre_share**0.5 * np.float32([node[0], node[1], 0.0])
+    for s in (-0.5, 0.2, 0.5):
+      whole, moved = at(rays, s), at(part, s)
+      np.testing.assert_allclose(moved.cam_rotation, whole.cam_rotation, atol=2e-6)
+      np.testing.assert_allclose(
+          moved.origins, whole.origins + np.einsum('rij,j->ri', whole.cam_rotation, offset_cam),
+          atol=2e-6)
+      np.testing.assert_allclose(moved.origins + focus * moved.directions,
+                                 whole.origins + focus * whole.directions, atol=1e-5)
+
+
+def test_aperture_parts_render_the_weighted_parts_and_need_a_gaussian_lens(lens):
   from internal import errors
   rays = _rays(32).replace(lens=np.tile(np.float32([3.0, 0.2]), (32, 1)))
   model = models.Model(num_prop_samples=8, num_nerf_samples=4, filters=(lens,))
   params = model.init(jax.random.PRNGKey(0), None, lens.identity_params(rays), 1.0)['params']
-  one_eval = train_utils.make_render_fn(model, params)(rays)['rgb']
+  one_eval_fn = train_utils.make_render_fn(model, params)
+  one_eval = one_eval_fn(rays)['rgb']
   one_part = train_utils.make_aperture_parts_render_fn(model, params, 1)(rays)['rgb']
   np.testing.assert_allclose(one_part, one_eval, atol=1e-6)
-  four = train_utils.make_aperture_parts_render_fn(model, params, 4)(rays)['rgb']
-  assert np.abs(np.asarray(four) - np.asarray(one_eval)).max() > 1e-4
-  with pytest.raises(errors.FilteredNerfError, match='1, 4 or 9'):
-    filters.aperture_parts(3)
+  # K = 4: the Gauss-Hermite-weighted mean of one-evaluation renders of the parts' rays.
+  parts = filters.aperture_parts(4)
+  by_hand = sum(w * np.asarray(one_eval_fn(filters.aperture_part(
+      rays, jnp.asarray(n), parts.centre_share))['rgb']) for n, w in zip(parts.nodes, parts.weights))
+  four_fn = train_utils.make_aperture_parts_render_fn(model, params, 4)
+  four = np.asarray(four_fn(rays)['rgb'])
+  np.testing.assert_allclose(four, by_hand, atol=1e-6)
+  assert np.abs(four - np.asarray(one_eval)).max() > 1e-4
+  # A pinhole (A = 0): every part is the chief ray, sharp.
+  pinhole = lens.identity_params(rays)
+  np.testing.assert_allclose(four_fn(pinhole)['rgb'], one_eval_fn(pinhole)['rgb'], atol=1e-6)
+  for bad in (3, 0, -4):
+    with pytest.raises(errors.FilteredNerfError, match='1, 4 or 9'):
+      filters.aperture_parts(bad)
   disk = filters.LensFilter(aperture_shape='disk').with_scene(2.0, 6.0, 1.0)
   with pytest.raises(errors.FilteredNerfError, match='gaussian'):
     train_utils.make_aperture_parts_render_fn(models.Model(filters=(disk,)), {}, 4)

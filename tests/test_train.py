@@ -226,6 +226,21 @@ def test_render_splits_a_motion_exposure_into_parts(blender_scene, tmp_path):
                              np.outer([0, 0.5, 1], [0.02, 0, 0.03, 0.2, 0.1, 0]), rtol=1e-6)
 
 
+def test_render_splits_a_gaussian_aperture_into_parts(blender_scene, tmp_path):
+  import render as render_command
+  run_dir = tmp_path / 'run'
+  args = _args(blender_scene, str(run_dir), 'Config.max_steps = 10',
+               'Model.filters = (@LensFilter(),)')
+  train.main(args)
+  lens = ['--split', 'test', '--focus', '3.0', '--aperture', '0.3']
+  render_command.main(args + lens + ['--out', str(tmp_path / 'one')])
+  render_command.main(args + lens + ['--aperture_parts', '4', '--out', str(tmp_path / 'parts')])
+  timing = json.loads((tmp_path / 'parts' / 'timing.json').read_text())
+  assert timing['aperture_parts'] == 4 and timing['evaluations_per_pixel'] == 4
+  one, parts = (cv2.imread(str(tmp_path / d / '000.png')) for d in ('one', 'parts'))
+  assert one.shape == parts.shape and np.any(one != parts)
+
+
 def _complete_steps(run_dir) -> list[int]:
   """The finished checkpoints' steps (orbax renames a step's temporary folder when it is done)."""
   if not os.path.isdir(run_dir):
