@@ -1,5 +1,6 @@
 """The benchmarks' arithmetic (no rendering): speed-up at equal PSNR, feature overheads and their
-2% verdicts, and blur_quality's like-for-like table."""
+2% verdicts, blur_quality's like-for-like table, and that
+the committed tables are what their JSON says."""
 
 import os
 import sys
@@ -58,3 +59,28 @@ def test_same_views_table_only_when_monte_carlo_scored_fewer_views():
   assert lines[-2:] == ['| s0 | 1 | 16 | 33.00 | 30.00 | 32.00 |',
                         '| s1 | 1 | 16 | 33.00 | 30.00 | 32.00 |']
   assert blur_quality.mean_of_first(_setting('s0', 1)['ours'], 1) == 30.0
+
+
+RESULTS = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), 'benchmarks',
+                       'results')
+
+
+@pytest.mark.parametrize('module, name', [(blur_quality, 'dof_grid_parts_quality'),
+                                          (blur_quality, 'motion_grid_parts_quality'),
+                                          (time_vs_error, 'time_vs_error_grid')])
+def test_tables_are_what_their_json_says(module, name, tmp_path):
+  """Each committed table (parts columns included: the aperture's for depth of field, the
+  exposure's for motion) is what the table writer makes of the committed JSON beside it."""
+  import json
+  with open(os.path.join(RESULTS, name + '.json')) as f:
+    summary = json.load(f)
+  module.write_table(str(tmp_path / 'table.md'), summary)
+  with open(os.path.join(RESULTS, name + '.md')) as f:
+    committed = f.read()
+  written = (tmp_path / 'table.md').read_text()
+  assert written == committed
+  if name.startswith('dof'):
+    assert '| ours, 4 parts | ours, 9 parts |' in written
+  if name.startswith('time'):
+    assert 'ours, aperture in 4 parts (4 evaluations)' in written
+    assert 'ours, exposure in 2 parts (2 evaluations)' in written
