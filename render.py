@@ -102,8 +102,9 @@ def parse_args(argv: list[str]) -> argparse.Namespace:
   if args.exposure_parts > 1 and (args.mc_samples or args.motion is None):
     raise cli.flag_error('--exposure_parts', 'splits the exposure of a --motion rendered in one '
                          'evaluation per part: needs --motion and no --mc_samples')
-  if args.aperture_parts not in (1, 4, 9):
-    raise cli.flag_error('--aperture_parts', f'must be 1, 4 or 9, got {args.aperture_parts}')
+  if args.aperture_parts not in filters.APERTURE_PART_COUNTS:
+    raise cli.flag_error('--aperture_parts', f'must be one of {filters.APERTURE_PART_COUNTS}, '
+                         f'got {args.aperture_parts}')
   if args.aperture_parts > 1 and (args.mc_samples or args.aperture <= 0
                                   or args.exposure_parts > 1):
     raise cli.flag_error('--aperture_parts', 'splits the aperture of an --aperture rendered in '

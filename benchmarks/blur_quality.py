@@ -65,8 +65,9 @@ def main() -> None:
                       help='views scored for N >= 64 (all views for smaller N)')
   args = parser.parse_args()
   parts = [int(k) for k in args.parts.split(',') if k]
-  if args.filter == 'lens' and any(k not in (1, 4, 9) for k in parts):
-    raise SystemExit(f'--parts: the aperture splits into 1, 4 or 9 parts, got {args.parts}')
+  if args.filter == 'lens' and any(k not in filters.APERTURE_PART_COUNTS for k in parts):
+    raise SystemExit(f'--parts: the aperture splits into {filters.APERTURE_PART_COUNTS} parts, '
+                     f'got {args.parts}')
   if any(k < 1 for k in parts):
     raise SystemExit(f'--parts: need K >= 1, got {args.parts}')
   config = configs.load_config(args.gin_configs, args.gin_bindings)

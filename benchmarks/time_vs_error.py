@@ -97,8 +97,9 @@ def parse_args() -> argparse.Namespace:
                                           else '1,2,4,8,16,32,64,128,256')).split(',')]
   args.motion_parts = [int(k) for k in args.motion_parts.split(',') if k]
   args.dof_parts = [int(k) for k in args.dof_parts.split(',') if k]
-  if any(k not in (1, 4, 9) for k in args.dof_parts):
-    parser.error(f'--dof_parts: the aperture splits into 1, 4 or 9 parts, got {args.dof_parts}')
+  if any(k not in filters.APERTURE_PART_COUNTS for k in args.dof_parts):
+    parser.error(f'--dof_parts: the aperture splits into {filters.APERTURE_PART_COUNTS} parts, '
+                 f'got {args.dof_parts}')
   if any(k < 1 for k in args.motion_parts):
     parser.error(f'--motion_parts: need K >= 1, got {args.motion_parts}')
   args.views = args.views or (2 if args.quick else 4)

@@ -257,6 +257,10 @@ _GAUSS_HERMITE = {1: ((0.0,), (1.0,)),
 _CENTRE_SHARE = {1: 0.0, 2: 1 / 2, 3: 4 / 7}
 
 
+# The part counts `aperture_parts` takes: n x n nodes.
+APERTURE_PART_COUNTS = tuple(n * n for n in _GAUSS_HERMITE)
+
+
 class ApertureParts(NamedTuple):
   """A Gaussian aperture N(0, A^2 I) as a mixture of K = n^2 narrower ones (`aperture_parts`)."""
   nodes: np.ndarray     # [K, 2] lens-point centres in units of sqrt(centre_share) A, lens axes
@@ -273,9 +277,10 @@ def aperture_parts(num_parts: int) -> ApertureParts:
   mixture has the aperture's mean and covariance exactly (and its higher moments only
   approximately: n = 2 puts 2 c^2 A^4 too little in E[a_x^4]). K = 1 is the one evaluation.
   """
-  n = round(max(num_parts, 0)**0.5)
-  if n * n != num_parts or n not in _GAUSS_HERMITE:
-    raise errors.FilteredNerfError(f'aperture parts: K must be 1, 4 or 9, got {num_parts}')
+  if num_parts not in APERTURE_PART_COUNTS:
+    raise errors.FilteredNerfError(
+        f'aperture parts: K must be one of {APERTURE_PART_COUNTS}, got {num_parts}')
+  n = round(num_parts**0.5)
   x, w = (np.asarray(v, np.float32) for v in _GAUSS_HERMITE[n])
   nodes = np.stack(np.meshgrid(x, x, indexing='ij'), -1).reshape(-1, 2)
   weights = np.outer(w, w).reshape(-1)
@@ -293,9 +298,9 @@ def aperture_part(rays: Rays, node: jax.Array, centre_share: float) -> Rays:
   camera, T0 exp(s xi^) [I, a_c] = (T0 [I, a_c]) exp(s xi'^), so the part's exposure is the
   whole camera's, seen from a_c."""
   focus, aperture = rays.lens[..., :1], rays.lens[..., 1:]
-  lens_x, lens_y = rays.cam_rotation[..., :, 0], rays.cam_rotation[..., :, 1]
-  radius = aperture * centre_share**0.5
-  centre = radius * (node[0] * lens_x + node[1] * lens_y)
+  # The lens point in the camera frame (the lens plane is its xy plane), then in the world.
+  centre_cam = aperture * centre_share**0.5 * jnp.stack([node[0], node[1], jnp.zeros_like(node[0])])
+  centre = jnp.einsum('...ij,...j->...i', rays.cam_rotation, centre_cam)
   origins, directions, viewdirs = ipe_filters.rays_through_lens(
       rays.origins, rays.directions, centre, focus)
   part = rays.replace(origins=origins, directions=directions, viewdirs=viewdirs,
@@ -303,9 +308,6 @@ def aperture_part(rays: Rays, node: jax.Array, centre_share: float) -> Rays:
   if rays.motion is None:  # Static: decided when tracing.
     return part
   omega, v = rays.motion[..., :3], rays.motion[..., 3:]
-  centre_cam = radius * jnp.concatenate(
-      [node[0] * jnp.ones_like(radius), node[1] * jnp.ones_like(radius),
-       jnp.zeros_like(radius)], -1)
   return part.replace(motion=jnp.concatenate([omega, v + jnp.cross(omega, centre_cam)], -1))
 
 

@@ -147,7 +147,7 @@ BAD_INPUTS = {
         'render.py', ('--aperture_parts', 'needs --aperture > 0'),
         flags=('--aperture_parts', '4')),
     '--aperture_parts not a square of 1-3': BadInput(
-        'render.py', ('--aperture_parts', 'must be 1, 4 or 9'),
+        'render.py', ('--aperture_parts', 'must be one of (1, 4, 9)'),
         flags=('--aperture_parts', '3', '--aperture', '0.1')),
     'zero --n_frames': BadInput('render.py', ('--n_frames', 'must be positive'),
                                 flags=('--path', 'orbit', '--n_frames', '0')),

@@ -276,7 +276,7 @@ def test_aperture_parts_render_the_weighted_parts_and_need_a_gaussian_lens(lens)
   pinhole = lens.identity_params(rays)
   np.testing.assert_allclose(four_fn(pinhole)['rgb'], one_eval_fn(pinhole)['rgb'], atol=1e-6)
   for bad in (3, 0, -4):
-    with pytest.raises(errors.FilteredNerfError, match='1, 4 or 9'):
+    with pytest.raises(errors.FilteredNerfError, match=r'one of \(1, 4, 9\)'):
       filters.aperture_parts(bad)
   disk = filters.LensFilter(aperture_shape='disk').with_scene(2.0, 6.0, 1.0)
   with pytest.raises(errors.FilteredNerfError, match='gaussian'):

@@ -194,19 +194,30 @@ def test_eval_and_render_commands_write_their_outputs(blender_scene, tmp_path):
   assert timing['seconds_per_image'] > 0 and timing['rays_per_second'] > 0
 
 
-def test_render_splits_a_motion_exposure_into_parts(blender_scene, tmp_path):
+def _train_and_render_in_parts(blender_scene, tmp_path, filter_name: str, blur: list[str],
+                               parts_flag: str, num_parts: int):
+  """Trains 10 steps with one filter, renders the test views blurred in one evaluation (into
+  tmp_path/one) and in `num_parts` parts (tmp_path/parts), and checks the parts' timing.json and
+  that they differ from the one evaluation. Returns the command's args and the first view of
+  the one-evaluation render."""
   import render as render_command
-  run_dir = tmp_path / 'run'
-  args = _args(blender_scene, str(run_dir), 'Config.max_steps = 10',
-               'Model.filters = (@MotionFilter(),)')
+  args = _args(blender_scene, str(tmp_path / 'run'), 'Config.max_steps = 10',
+               f'Model.filters = (@{filter_name}(),)')
   train.main(args)
-  motion = ['--split', 'test', '--motion', '0.02,0,0.03,0.2,0.1,0']
-  render_command.main(args + motion + ['--out', str(tmp_path / 'one')])
-  render_command.main(args + motion + ['--exposure_parts', '3', '--out', str(tmp_path / 'parts')])
+  render_command.main(args + blur + ['--out', str(tmp_path / 'one')])
+  render_command.main(args + blur + [parts_flag, str(num_parts), '--out', str(tmp_path / 'parts')])
   timing = json.loads((tmp_path / 'parts' / 'timing.json').read_text())
-  assert timing['exposure_parts'] == 3 and timing['evaluations_per_pixel'] == 3
+  assert timing[parts_flag[2:]] == num_parts and timing['evaluations_per_pixel'] == num_parts
   one, parts = (cv2.imread(str(tmp_path / d / '000.png')) for d in ('one', 'parts'))
   assert one.shape == parts.shape and np.any(one != parts)
+  return args, one
+
+
+def test_render_splits_a_motion_exposure_into_parts(blender_scene, tmp_path):
+  import render as render_command
+  motion = ['--split', 'test', '--motion', '0.02,0,0.03,0.2,0.1,0']
+  args, one = _train_and_render_in_parts(blender_scene, tmp_path, 'MotionFilter', motion,
+                                         '--exposure_parts', 3)
   # A motion sweep: the same twist scaled from 0 (a sharp frame) to 1 (the one-evaluation
   # render above); the frames' distance from the sharp one grows with the exposure.
   render_command.main(args + ['--split', 'test', '--out', str(tmp_path / 'sharp')])
@@ -227,18 +238,9 @@ def test_render_splits_a_motion_exposure_into_parts(blender_scene, tmp_path):
 
 
 def test_render_splits_a_gaussian_aperture_into_parts(blender_scene, tmp_path):
-  import render as render_command
-  run_dir = tmp_path / 'run'
-  args = _args(blender_scene, str(run_dir), 'Config.max_steps = 10',
-               'Model.filters = (@LensFilter(),)')
-  train.main(args)
-  lens = ['--split', 'test', '--focus', '3.0', '--aperture', '0.3']
-  render_command.main(args + lens + ['--out', str(tmp_path / 'one')])
-  render_command.main(args + lens + ['--aperture_parts', '4', '--out', str(tmp_path / 'parts')])
-  timing = json.loads((tmp_path / 'parts' / 'timing.json').read_text())
-  assert timing['aperture_parts'] == 4 and timing['evaluations_per_pixel'] == 4
-  one, parts = (cv2.imread(str(tmp_path / d / '000.png')) for d in ('one', 'parts'))
-  assert one.shape == parts.shape and np.any(one != parts)
+  _train_and_render_in_parts(blender_scene, tmp_path, 'LensFilter',
+                             ['--split', 'test', '--focus', '3.0', '--aperture', '0.3'],
+                             '--aperture_parts', 4)
 
 
 def _complete_steps(run_dir) -> list[int]:
