@@ -43,6 +43,13 @@ def score_images(names, renders, references) -> dict:
   return {'mean': means, 'views': per_view}
 
 
+# A render time is one sample of a noisy machine: after the scored views, the last view is
+# rendered again, timed and not scored, until there are this many timings after compilation or
+# they add up to this many seconds (a slow method is not repeated for long).
+MIN_TIMINGS = 3
+MIN_TIMING_SECONDS = 2.0
+
+
 def time_and_score(
     render_fn: Callable[[camera_utils.Rays], dict], views: list[camera_utils.Rays],
     references: list[np.ndarray], chunk_size: int,
@@ -62,22 +69,31 @@ def time_and_score(
 
   Returns:
     Mean 'psnr' and 'ssim' over the views, each view's 'psnr_per_view', and the median
-    'seconds_per_image' over the views after the first (whose time includes compilation; it is
-    used alone if it is the only one).
+    'seconds_per_image' over the renders after the first (whose time includes compilation):
+    the views after the first and repeats of the last view (`MIN_TIMINGS`,
+    `MIN_TIMING_SECONDS`); 'timed_renders', how many renders that median is over.
   """
-  metrics, seconds = [], []
-  for index, (rays, reference) in enumerate(zip(views, references)):
+  def timed_render(rays, index):
     start = time.perf_counter()
     out = models.render_image(render_fn, rays, chunk_size)
     rgb = out['rgb'] if finish is None else finish(out, index)
-    seconds.append(time.perf_counter() - start)
+    return rgb, time.perf_counter() - start
+
+  metrics, seconds = [], []
+  for index, (rays, reference) in enumerate(zip(views, references)):
+    rgb, elapsed = timed_render(rays, index)
+    seconds.append(elapsed)
     metrics.append(image_metrics(rgb, reference))
     if renders is not None:
       renders.append(np.asarray(rgb))
+  timings = seconds[1:]
+  while len(timings) < MIN_TIMINGS and sum(timings) < MIN_TIMING_SECONDS:
+    timings.append(timed_render(views[-1], len(views) - 1)[1])
   return {'psnr': float(np.mean([m['psnr'] for m in metrics])),
           'ssim': float(np.mean([m['ssim'] for m in metrics])),
           'psnr_per_view': [float(m['psnr']) for m in metrics],
-          'seconds_per_image': float(np.median(seconds[1:] or seconds))}
+          'seconds_per_image': float(np.median(timings)),
+          'timed_renders': len(timings)}
 
 
 def depth_edge_mask(depth: np.ndarray, acc: np.ndarray, radius_px: int,

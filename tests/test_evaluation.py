@@ -1,5 +1,8 @@
 """Region masks and regional PSNR of internal/evaluation.py (used by benchmarks/edge_error.py),
-and what time_and_score hands back: the renders it scored (for figures) and per-view PSNRs."""
+and what time_and_score hands back: the renders it scored (for figures), per-view PSNRs, and a
+render time measured after compilation over repeated renders."""
+
+import time
 
 import numpy as np
 import pytest
@@ -43,14 +46,16 @@ def test_masked_psnr_matches_the_image_psnr_and_a_brute_force_subset():
   assert np.isnan(evaluation.masked_psnr(rendered, reference, np.zeros_like(mask)))
 
 
-def test_time_and_score_hands_back_exactly_the_images_it_scored():
+def _random_view(rng: np.random.Generator):
   from internal import camera_utils
+  leaf = lambda d: rng.uniform(size=(4, 5, d)).astype(np.float32)
+  return camera_utils.Rays(origins=leaf(3), directions=leaf(3), viewdirs=leaf(3),
+                           radii=leaf(1), near=leaf(1), far=leaf(1))
+
+
+def test_time_and_score_hands_back_exactly_the_images_it_scored():
   rng = np.random.default_rng(0)
-  def view():
-    leaf = lambda d: rng.uniform(size=(4, 5, d)).astype(np.float32)
-    return camera_utils.Rays(origins=leaf(3), directions=leaf(3), viewdirs=leaf(3),
-                             radii=leaf(1), near=leaf(1), far=leaf(1))
-  views = [view() for _ in range(3)]
+  views = [_random_view(rng) for _ in range(3)]
   references = [rng.uniform(size=(4, 5, 3)) for _ in range(3)]
   render_fn = lambda rays: {'rgb': rays.origins * 0.5}
   renders = []
@@ -61,3 +66,34 @@ def test_time_and_score_hands_back_exactly_the_images_it_scored():
   per_view = [evaluation.image_metrics(r, g)['psnr'] for r, g in zip(renders, references)]
   np.testing.assert_allclose(scores['psnr_per_view'], per_view)
   np.testing.assert_allclose(scores['psnr'], np.mean(per_view))
+
+
+def _sleeping_render_fn(first_seconds: float, later_seconds: float):
+  """A chunk renderer whose first call stands for compilation; counts its calls."""
+  calls = []
+  def render_fn(rays):
+    time.sleep(first_seconds if not calls else later_seconds)
+    calls.append(1)
+    return {'rgb': rays.origins}
+  return render_fn, calls
+
+
+def test_time_and_score_times_repeats_after_compilation(monkeypatch):
+  rng = np.random.default_rng(1)
+  views = [_random_view(rng) for _ in range(2)]
+  references = [rng.uniform(size=(4, 5, 3)) for _ in range(2)]
+  render_fn, calls = _sleeping_render_fn(0.3, 0.01)
+  scores = evaluation.time_and_score(render_fn, views, references, chunk_size=20)
+  # The second view and two repeats of it are timed; the first view's compilation is not.
+  assert scores['timed_renders'] == evaluation.MIN_TIMINGS == 3 and len(calls) == 4
+  assert 0.01 <= scores['seconds_per_image'] < 0.15
+  # A slow renderer stops repeating once its timings add up to MIN_TIMING_SECONDS.
+  monkeypatch.setattr(evaluation, 'MIN_TIMING_SECONDS', 0.05)
+  render_fn, calls = _sleeping_render_fn(0.03, 0.03)
+  scores = evaluation.time_and_score(render_fn, views, references, chunk_size=20)
+  assert scores['timed_renders'] == 2 and len(calls) == 3
+  # One view alone: its compilation is never the timing.
+  render_fn, calls = _sleeping_render_fn(0.3, 0.01)
+  scores = evaluation.time_and_score(render_fn, views[:1], references[:1], chunk_size=20)
+  assert scores['timed_renders'] == 3 and len(calls) == 4
+  assert scores['seconds_per_image'] < 0.15
