@@ -2,8 +2,6 @@
 and what time_and_score hands back: the renders it scored (for figures), per-view PSNRs, and a
 render time measured after compilation over repeated renders."""
 
-import time
-
 import numpy as np
 import pytest
 
@@ -68,11 +66,22 @@ def test_time_and_score_hands_back_exactly_the_images_it_scored():
   np.testing.assert_allclose(scores['psnr'], np.mean(per_view))
 
 
-def _sleeping_render_fn(first_seconds: float, later_seconds: float):
+class _FakeClock:
+  """Stands in for `time` in internal/evaluation.py: perf_counter reads a counter that only
+  the fake renderer advances, so the timings are exact and the test does not depend on load."""
+
+  def __init__(self):
+    self.now = 0.0
+
+  def perf_counter(self) -> float:
+    return self.now
+
+
+def _fake_render_fn(clock: _FakeClock, first_seconds: float, later_seconds: float):
   """A chunk renderer whose first call stands for compilation; counts its calls."""
   calls = []
   def render_fn(rays):
-    time.sleep(first_seconds if not calls else later_seconds)
+    clock.now += first_seconds if not calls else later_seconds
     calls.append(1)
     return {'rgb': rays.origins}
   return render_fn, calls
@@ -82,18 +91,20 @@ def test_time_and_score_times_repeats_after_compilation(monkeypatch):
   rng = np.random.default_rng(1)
   views = [_random_view(rng) for _ in range(2)]
   references = [rng.uniform(size=(4, 5, 3)) for _ in range(2)]
-  render_fn, calls = _sleeping_render_fn(0.3, 0.01)
+  clock = _FakeClock()
+  monkeypatch.setattr(evaluation, 'time', clock)
+  render_fn, calls = _fake_render_fn(clock, 5.0, 0.1)
   scores = evaluation.time_and_score(render_fn, views, references, chunk_size=20)
   # The second view and two repeats of it are timed; the first view's compilation is not.
   assert scores['timed_renders'] == evaluation.MIN_TIMINGS == 3 and len(calls) == 4
-  assert 0.01 <= scores['seconds_per_image'] < 0.15
-  # A slow renderer stops repeating once its timings add up to MIN_TIMING_SECONDS.
-  monkeypatch.setattr(evaluation, 'MIN_TIMING_SECONDS', 0.05)
-  render_fn, calls = _sleeping_render_fn(0.03, 0.03)
+  assert scores['seconds_per_image'] == pytest.approx(0.1)
+  # A slow renderer stops repeating once its timings add up to MIN_TIMING_SECONDS (2 s).
+  render_fn, calls = _fake_render_fn(clock, 5.0, 1.5)
   scores = evaluation.time_and_score(render_fn, views, references, chunk_size=20)
   assert scores['timed_renders'] == 2 and len(calls) == 3
+  assert scores['seconds_per_image'] == pytest.approx(1.5)
   # One view alone: its compilation is never the timing.
-  render_fn, calls = _sleeping_render_fn(0.3, 0.01)
+  render_fn, calls = _fake_render_fn(clock, 5.0, 0.1)
   scores = evaluation.time_and_score(render_fn, views[:1], references[:1], chunk_size=20)
   assert scores['timed_renders'] == 3 and len(calls) == 4
-  assert scores['seconds_per_image'] < 0.15
+  assert scores['seconds_per_image'] == pytest.approx(0.1)
