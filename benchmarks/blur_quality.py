@@ -9,8 +9,8 @@ averages for a Gaussian model, Mitsuba's thin lens for a disk model; motion: the
 averages), renders the test views (a) once per pixel with the filter's parameters as model input
 and (b) by Monte Carlo with N kernel samples (lens rays or poses along the exposure) per pixel
 through the same model's sharp mode, and scores both against the ground truth (PSNR, SSIM on
-8-bit sRGB). Sharp renders of the same views are timed in the same run, for the one-evaluation /
-sharp time ratio. With --parts K,.. also (c) the kernel split into K parts, each rendered in
+8-bit sRGB). The one-evaluation / sharp time ratio is timed on the first test view, the two
+renders alternating (evaluation.interleaved_time_ratio). With --parts K,.. also (c) the kernel split into K parts, each rendered in
 one evaluation: motion (and both): the exposure in K equal parts
 (train_utils.make_exposure_parts_render_fn); lens: the Gaussian aperture as a mixture of K = 4 or
 9 narrower ones (train_utils.make_aperture_parts_render_fn). Writes
@@ -64,12 +64,8 @@ def main() -> None:
   parser.add_argument('--mc_large_views', type=int, default=2,
                       help='views scored for N >= 64 (all views for smaller N)')
   args = parser.parse_args()
-  parts = [int(k) for k in args.parts.split(',') if k]
-  if args.filter == 'lens' and any(k not in filters.APERTURE_PART_COUNTS for k in parts):
-    raise SystemExit(f'--parts: the aperture splits into {filters.APERTURE_PART_COUNTS} parts, '
-                     f'got {args.parts}')
-  if any(k < 1 for k in parts):
-    raise SystemExit(f'--parts: need K >= 1, got {args.parts}')
+  parts = cli.parse_part_counts(parser, '--parts', args.parts,
+                                'aperture' if args.filter == 'lens' else 'exposure')
   config = configs.load_config(args.gin_configs, args.gin_bindings)
   split = cli.load_split(config, 'test')
   model, params, step = cli.load_trained_model(config, split)
@@ -97,11 +93,12 @@ def main() -> None:
     score = lambda label, fn, k=len(views): evaluation.time_and_score(
         fn, views[:k], gt[:k], chunk, renders=rendered.setdefault(label, []))
     one = score('ours', sharp_fn)
-    # Side by side, same run.
-    sharp_again = evaluation.time_and_score(sharp_fn, sharp_views, split.images, chunk)
+    # Against the sharp render of the same view, the two alternating.
+    ratio = evaluation.interleaved_time_ratio(sharp_fn, views[0], sharp_fn, sharp_views[0],
+                                              chunk)
     entry = {'setting': setting['name'], 'parameters': parameters(setting),
              'blur_px': blur_px(setting), 'ours': one,
-             'time_ratio_vs_sharp': one['seconds_per_image'] / sharp_again['seconds_per_image'],
+             'time_ratio_vs_sharp': ratio['ratio'], 'time_ratio_rounds': ratio['rounds'],
              'monte_carlo': {}}
     if parts_fns:
       entry[parts_key] = {k: score(f'{k} parts', fn) for k, fn in parts_fns.items()}
@@ -200,15 +197,19 @@ def parameters(setting: dict) -> str:
 
 
 def write_table(path: str, summary: dict) -> None:
-  mcs = list(summary['settings'][0]['monte_carlo'])
-  parts = list(parts_of(summary['settings'][0]))
+  first = summary['settings'][0]
+  mcs = list(first['monte_carlo'])
+  parts = list(parts_of(first))
   what = {'lens': f'{summary["aperture_shape"]} aperture', 'motion': 'camera motion',
           'both': f'{summary["aperture_shape"]} aperture and camera motion'}[summary['filter']]
   run = ' '.join(summary['configs'] + summary.get('bindings', []))
   lines = [f'# {summary["name"]}: one evaluation vs Monte Carlo vs ground truth', '',
            f'{what}, `{run}`, step {summary["step"]}, {summary["machine"]}. '
            f'Sharp test PSNR {summary["sharp_test"]["psnr"]:.2f} dB. PSNR in dB against the '
-           f'ground truth, mean over test views.', '',
+           f'ground truth, mean over test views.'
+           + (f' Ours time / sharp: the median over {first["time_ratio_rounds"]} rounds of the '
+              'two rendering the first view in turn.' if 'time_ratio_rounds' in first else ''),
+           '',
            '| setting | parameters | blur px | ours | '
            + ''.join(f'ours, {k} parts | ' for k in parts)
            + ' | '.join(f'MC {n}' for n in mcs) + ' | ours time / sharp |',

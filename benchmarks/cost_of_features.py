@@ -26,6 +26,7 @@ against batch size for the plain model. Writes benchmarks/results/<name>.{json,m
 
 import argparse
 import dataclasses
+import hashlib
 import json
 import os
 import time
@@ -77,14 +78,18 @@ class Variant:
 COSTS = {'flops': 'flops', 'bytes': 'bytes accessed'}  # Our key -> XLA's cost_analysis key.
 
 
-def costs_of(jitted, *args) -> dict[str, float | None]:
+def costs_of(jitted, *args) -> dict[str, float | str | None]:
   """XLA's FLOP count and bytes accessed of a jitted function's compiled graph for `args`
-  (None where unreported): machine-independent measures of the work, free of timing noise."""
-  analysis = jitted.lower(*args).compile().cost_analysis()
+  (None where unreported): machine-independent measures of the work, free of timing noise; and
+  'graph', a digest of the lowered program's text: equal digests are the same computation."""
+  lowered = jitted.lower(*args)
+  analysis = lowered.compile().cost_analysis()
   if isinstance(analysis, list):  # Older JAX: one dict per device program.
     analysis = analysis[0] if analysis else {}
   analysis = analysis or {}
-  return {ours: float(analysis[xla]) if xla in analysis else None for ours, xla in COSTS.items()}
+  costs = {ours: float(analysis[xla]) if xla in analysis else None for ours, xla in COSTS.items()}
+  costs['graph'] = hashlib.sha256(lowered.as_text().encode()).hexdigest()
+  return costs
 
 
 def build(name: str, gin_configs: list[str], bindings: list[str], batch_size: int | None = None,
@@ -150,6 +155,7 @@ def overheads(variants: dict[str, list[Variant]]) -> dict:
     for what in ('render', 'step'):
       for cost in COSTS:
         entry[f'{what}_{cost}'] = first.costs[what][cost]
+      entry[f'{what}_same_graph_as_plain'] = first.costs[what]['graph'] == base.costs[what]['graph']
       entry[f'{what}_build_ratios'] = [
           median(np.array(getattr(v, f'{what}_seconds')) / plain_mean[what]) - 1 for v in builds]
       if name != 'plain':
@@ -212,16 +218,21 @@ def write_table(path: str, summary: dict) -> None:
            f'plain model itself: render {spread(plain["render_build_ratios"])}, step '
            f'{spread(plain["step_build_ratios"])} (each build against their mean).', '',
            '| variant | render overhead (per build) | step overhead (per build) | render FLOPs '
-           '| step FLOPs | render bytes | step bytes |',
-           '|---|---:|---:|---:|---:|---:|---:|']
+           '| step FLOPs | render bytes | step bytes | same program as plain (render / step) |',
+           '|---|---:|---:|---:|---:|---:|---:|---|']
+  yes_no = lambda r: ' / '.join('yes' if r[f'{what}_same_graph_as_plain'] else 'no'
+                                for what in ('render', 'step'))
   with_builds = lambda r, what: (f'{pct(r[f"{what}_overhead"])} '
                                  f'({spread(r[f"{what}_build_ratios"])})')
   for name, label in LABELS.items():
     r = results[name]
     lines.append(f'| {label} | {with_builds(r, "render")} | {with_builds(r, "step")} | '
                  + ' | '.join(pct(r.get(f'{what}_{cost}_overhead'))
-                              for cost in COSTS for what in ('render', 'step')) + ' |')
-  lines += ['', f'Within 2% (render and step) for every filter at its identity: in time, '
+                              for cost in COSTS for what in ('render', 'step'))
+                 + f' | {yes_no(r)} |')
+  lines += ['', 'A variant whose lowered program is the plain model\'s (the same text, digested) '
+                'does the same work: its time overhead is zero, and the measured one is noise.',
+            '', f'At most 2% of render and step for every filter at its identity: in time, '
                 f'**{summary["all_within_2_percent"]}**; in FLOPs and bytes accessed (XLA\'s count '
                 f'of the compiled graphs), **{summary["all_costs_within_2_percent"]}**.', '',
             '| image size | seconds / image | rays / s |', '|---:|---:|---:|']
@@ -259,11 +270,11 @@ def write_plot(path: str, summary: dict) -> None:
 
 
 def within_2_percent(overheads: list[float | None]) -> bool | None:
-  """Whether every overhead (a fraction) is within +-2%; None (unknown) if any is None (a cost
-  XLA did not report)."""
+  """Whether every overhead (a fraction) costs at most 2% (<= +0.02; a variant faster than the
+  plain model costs nothing); None (unknown) if any is None (a cost XLA did not report)."""
   if any(o is None for o in overheads):
     return None
-  return all(abs(o) <= 0.02 for o in overheads)
+  return all(o <= 0.02 for o in overheads)
 
 
 def main() -> None:

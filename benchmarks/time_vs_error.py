@@ -95,13 +95,9 @@ def parse_args() -> argparse.Namespace:
   args = parser.parse_args()
   args.mc = [int(n) for n in (args.mc or ('1,2,4,8,16,32,64' if args.quick
                                           else '1,2,4,8,16,32,64,128,256')).split(',')]
-  args.motion_parts = [int(k) for k in args.motion_parts.split(',') if k]
-  args.dof_parts = [int(k) for k in args.dof_parts.split(',') if k]
-  if any(k not in filters.APERTURE_PART_COUNTS for k in args.dof_parts):
-    parser.error(f'--dof_parts: the aperture splits into {filters.APERTURE_PART_COUNTS} parts, '
-                 f'got {args.dof_parts}')
-  if any(k < 1 for k in args.motion_parts):
-    parser.error(f'--motion_parts: need K >= 1, got {args.motion_parts}')
+  args.motion_parts = cli.parse_part_counts(parser, '--motion_parts', args.motion_parts,
+                                            'exposure')
+  args.dof_parts = cli.parse_part_counts(parser, '--dof_parts', args.dof_parts, 'aperture')
   args.views = args.views or (2 if args.quick else 4)
   if args.views < 2:
     parser.error('--views: needs at least 2 (the first view\'s time includes compilation)')

@@ -12,6 +12,7 @@ from internal import checkpoints
 from internal import configs
 from internal import datasets
 from internal import errors
+from internal import filters
 from internal import models
 from internal import train_utils
 
@@ -33,6 +34,23 @@ def add_gin_flags(parser: argparse.ArgumentParser) -> None:
 
 def flag_error(flag: str, problem: str) -> errors.FilteredNerfError:
   return errors.FilteredNerfError(f'{flag}: {problem}')
+
+
+def parse_part_counts(parser: argparse.ArgumentParser, flag: str, text: str,
+                      kernel: str) -> list[int]:
+  """The part counts K of a comma-separated flag ('2,4'; '' for none) for a kernel split into
+  parts: 'aperture' (K one of filters.APERTURE_PART_COUNTS) or 'exposure' (K >= 1); anything
+  else ends the program through `parser.error`, naming the flag."""
+  try:
+    counts = [int(k) for k in text.split(',') if k.strip()]
+  except ValueError:
+    parser.error(f'{flag}: comma-separated integers, got {text!r}')
+  if kernel == 'aperture' and any(k not in filters.APERTURE_PART_COUNTS for k in counts):
+    parser.error(f'{flag}: the aperture splits into {filters.APERTURE_PART_COUNTS} parts, '
+                 f'got {text}')
+  if any(k < 1 for k in counts):
+    parser.error(f'{flag}: need K >= 1, got {text}')
+  return counts
 
 
 def load_split(config: configs.Config, split: str) -> datasets.SceneSplit:

@@ -96,6 +96,35 @@ def time_and_score(
           'timed_renders': len(timings)}
 
 
+# Rounds of `interleaved_time_ratio`: enough for its median to sit still on a noisy machine.
+RATIO_ROUNDS = 7
+
+
+def interleaved_time_ratio(
+    render_a: Callable[[camera_utils.Rays], dict], rays_a: camera_utils.Rays,
+    render_b: Callable[[camera_utils.Rays], dict], rays_b: camera_utils.Rays,
+    chunk_size: int, rounds: int = RATIO_ROUNDS) -> dict[str, float]:
+  """How long render A takes against render B, the two alternating on the same machine.
+
+  Each is rendered once to compile, then A and B take turns for `rounds` rounds, so a slow
+  spell of the machine falls on both; 'ratio' is the median over rounds of t_A / t_B, and
+  'seconds_a' / 'seconds_b' the medians of each. (Taken minutes apart, the ratio of one
+  model's one-evaluation and sharp renders read 1.02 in one run and 1.16 in another here.)
+  """
+  def seconds(render_fn, rays):
+    start = time.perf_counter()
+    models.render_image(render_fn, rays, chunk_size)
+    return time.perf_counter() - start
+
+  seconds(render_a, rays_a)
+  seconds(render_b, rays_b)
+  times = np.array([(seconds(render_a, rays_a), seconds(render_b, rays_b))
+                    for _ in range(rounds)])
+  return {'ratio': float(np.median(times[:, 0] / times[:, 1])),
+          'seconds_a': float(np.median(times[:, 0])), 'seconds_b': float(np.median(times[:, 1])),
+          'rounds': rounds}
+
+
 def depth_edge_mask(depth: np.ndarray, acc: np.ndarray, radius_px: int,
                     relative_jump: float, background_depth: float) -> np.ndarray:
   """Pixels whose blur footprint spans a depth edge: [H, W] bool.

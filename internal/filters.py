@@ -6,7 +6,8 @@ A filter is a small object that knows how to
   2. perturb a ray by one sample of its kernel (`perturb`: training, and the Monte Carlo
      baseline);
   3. add its covariance to the Gaussians of a ray's samples (`covariance`);
-  4. encode its parameters as MLP inputs (`features`).
+  4. encode its parameters as MLP inputs (`features`; at the identity they are the same for
+     every ray, `identity_features`).
 Its parameters travel with the rays, in the `Rays` field it owns (`field`), in scene units. The
 model, the training step and the renderer loop over `Model.filters` and never name a filter; a
 model without filters traces none of this.
@@ -38,6 +39,7 @@ class Filter(Protocol):
   field: str
   num_features: int
   perturb_order: int  # Kernels are applied in increasing order (see `perturb_in_order`).
+  sharp_fraction: float  # The share of training rays at the identity (1: traced as it).
 
   def with_scene(self, near: float, far: float, world_scale: float) -> 'Filter': ...
   def sample_params(self, rng: jax.Array, rays: Rays) -> Rays: ...
@@ -46,6 +48,7 @@ class Filter(Protocol):
   def covariance(self, rays: Rays, t_mean: jax.Array, t_var: jax.Array,
                  means: jax.Array) -> jax.Array: ...
   def features(self, rays: Rays) -> jax.Array: ...
+  def identity_features(self) -> np.ndarray: ...
   def prior_blur_px(self, focal_px: float) -> tuple['PriorBlur', ...]: ...
 
 
@@ -99,6 +102,7 @@ class LensFilter(_SceneBoundFilter):
     if not 0 < self.aperture_range[0] < self.aperture_range[1]:
       raise errors.FilteredNerfError(f'LensFilter.aperture_range: need 0 < A_min < A_max, got '
                        f'{self.aperture_range}')
+    _check_fraction('LensFilter.sharp_fraction', self.sharp_fraction)
 
   def sample_params(self, rng: jax.Array, rays: Rays) -> Rays:
     key_focus, key_aperture, key_sharp = jax.random.split(rng, 3)
@@ -134,6 +138,9 @@ class LensFilter(_SceneBoundFilter):
   def features(self, rays: Rays) -> jax.Array:
     return ipe_filters.encode_lens(rays.lens[..., :1], rays.lens[..., 1:], self.near, self.far,
                                    self.aperture_shape)
+
+  def identity_features(self) -> np.ndarray:
+    return np.float32([0.0, -1.0])  # A pinhole has no focus (ipe_filters.encode_lens).
 
   def prior_blur_px(self, focal_px: float) -> tuple[PriorBlur, ...]:
     """For the prior's smallest and largest aperture, the most blur any focus depth in [near,
@@ -175,6 +182,7 @@ class MotionFilter(_SceneBoundFilter):
       raise errors.FilteredNerfError(
           'MotionFilter.rotation_scale, MotionFilter.translation_scale: must be positive, got '
           f'{self.rotation_scale}, {self.translation_scale}')
+    _check_fraction('MotionFilter.sharp_fraction', self.sharp_fraction)
 
   def sample_params(self, rng: jax.Array, rays: Rays) -> Rays:
     key_rot, key_trans, key_sharp = jax.random.split(rng, 3)
@@ -205,6 +213,9 @@ class MotionFilter(_SceneBoundFilter):
                                self.translation_scale * self.world_scale)
     rows, cols = jnp.triu_indices(6)
     return e[..., rows] * e[..., cols]
+
+  def identity_features(self) -> np.ndarray:
+    return np.zeros(self.num_features, np.float32)  # No motion: zero twist, zero features.
 
   def prior_blur_px(self, focal_px: float) -> tuple[PriorBlur, ...]:
     """Streak lengths over the exposure, pixels of a camera with focal length f = `focal_px`,
@@ -309,6 +320,11 @@ def aperture_part(rays: Rays, node: jax.Array, centre_share: float) -> Rays:
     return part
   omega, v = rays.motion[..., :3], rays.motion[..., 3:]
   return part.replace(motion=jnp.concatenate([omega, v + jnp.cross(omega, centre_cam)], -1))
+
+
+def _check_fraction(binding: str, value: float) -> None:
+  if not 0 <= value <= 1:
+    raise errors.FilteredNerfError(f'{binding}: must be in [0, 1], got {value}')
 
 
 def _inverse(depth: float) -> float:

@@ -34,6 +34,8 @@ from internal import stepfun
 
 # The box the grid spans when the scene is contracted: the contraction's image, radius 2.
 CONTRACTED_BOX = ((-2.0, -2.0, -2.0), (2.0, 2.0, 2.0))
+# Per-sample inputs of `Model.blurred_view_density`: b and b * viewdir.
+BLUR_FEATURES = 4
 
 
 class GridEncoding(nn.Module):
@@ -111,6 +113,7 @@ class MLP(nn.Module):
   grid_multisamples: int = 6
   grid_attenuation: str = 'isotropic'
   grid_box: tuple | None = None
+  num_sample_features: int = 0
 
   @nn.compact
   def __call__(
@@ -124,39 +127,47 @@ class MLP(nn.Module):
       covs: [N, 3, 3] their covariances.
       viewdirs: [N, 3] unit view directions (unused if `disable_rgb` or not `use_viewdirs`).
       conditioning: [R, C] per-ray filter-parameter features, N = R * S with the samples of a
-        ray contiguous, or None (no filters: no extra inputs, parameters or FLOPs). They act
+        ray contiguous, or [1, C] features of every ray, or None (no filters: no extra inputs,
+        parameters or FLOPs). They act
         as extra inputs of the first layer (and of the layer after the skip), like features
         concatenated to the encoding, but their product with the weights is taken once per
         ray and added to every sample's pre-activation: S times fewer FLOPs.
-      sample_features: [N, E] extra per-sample inputs of the density trunk, or None.
+      sample_features: [N, E] extra per-sample inputs of the density trunk, E =
+        `num_sample_features` (set by the Model), or None: zeros, at no cost.
 
     Returns:
       density [N] (per unit world length, >= 0) and linear rgb [N, 3] in [-pad, 1 + pad],
       or None for a density-only (proposal) MLP.
     """
-    dense = lambda width: nn.Dense(width, kernel_init=nn.initializers.he_uniform())
-    inputs = self._encode(means, covs)
-    if sample_features is not None:
-      inputs = jnp.concatenate([inputs, sample_features], axis=-1)
-    x = inputs
+    # Layers are named as Flax would name them unnamed ('Dense_<k>' in order of creation), so
+    # the layers that see the inputs can be `_InputDense`s with nn.Dense's parameters.
+    names = (f'Dense_{k}' for k in range(1 << 30))
+    dense = lambda width, **kw: nn.Dense(width, name=next(names), **kw)
+    he_dense = lambda width: dense(width, kernel_init=nn.initializers.he_uniform())
+    encoded = self._encode(means, covs)
+    x = encoded
     for i in range(self.net_depth):
-      x = dense(self.net_width)(x)
-      if conditioning is not None and i in (0, self.skip_layer):  # The layers that see inputs.
-        x = _add_per_ray(x, nn.Dense(self.net_width, use_bias=False,
-                                     name=f'conditioning_{i}')(conditioning))
+      if i in (0, self.skip_layer):  # The layers that see the inputs.
+        x = _InputDense(self.net_width, self.num_sample_features, name=next(names))(
+            x, sample_features)
+        if conditioning is not None:
+          x = _add_per_ray(x, nn.Dense(self.net_width, use_bias=False,
+                                       name=f'conditioning_{i}')(conditioning))
+      else:
+        x = he_dense(self.net_width)(x)
       x = nn.relu(x)
       if i == self.skip_layer - 1 and i < self.net_depth - 1:
-        x = jnp.concatenate([x, inputs], axis=-1)
-    density = nn.softplus(nn.Dense(1)(x)[..., 0] + self.density_bias)
+        x = jnp.concatenate([x, encoded], axis=-1)
+    density = nn.softplus(dense(1)(x)[..., 0] + self.density_bias)
     if self.disable_rgb:
       return density, None
 
-    y = nn.Dense(self.bottleneck_width)(x)
+    y = dense(self.bottleneck_width)(x)
     if self.use_viewdirs:
       y = jnp.concatenate([y, coord.pos_enc(viewdirs, 0, self.deg_view)], axis=-1)
     for _ in range(self.net_depth_viewdirs):
-      y = nn.relu(dense(self.net_width_viewdirs)(y))
-    rgb = nn.sigmoid(nn.Dense(3)(y)) * (1 + 2 * self.rgb_padding) - self.rgb_padding
+      y = nn.relu(he_dense(self.net_width_viewdirs)(y))
+    rgb = nn.sigmoid(dense(3)(y)) * (1 + 2 * self.rgb_padding) - self.rgb_padding
     return density, rgb
 
   def _encode(self, means: jax.Array, covs: jax.Array) -> jax.Array:
@@ -189,8 +200,31 @@ class MLP(nn.Module):
         name='grid')(means, covs)
 
 
+class _InputDense(nn.Module):
+  """nn.Dense (He-uniform kernel) of [x, extra], `extra` [N, num_extra] the trailing inputs, with
+  nn.Dense's parameters ('kernel' [D + num_extra, W], 'bias' [W]). extra = None stands for zeros
+  and costs nothing: their rows of the kernel are not multiplied (decided when tracing)."""
+  features: int
+  num_extra: int
+
+  @nn.compact
+  def __call__(self, x: jax.Array, extra: jax.Array | None) -> jax.Array:
+    if extra is not None and extra.shape[-1] != self.num_extra:
+      raise errors.FilteredNerfError(
+          f'{self.name}: {extra.shape[-1]} extra inputs, the layer was built for {self.num_extra}')
+    width = x.shape[-1]
+    kernel = self.param('kernel', nn.initializers.he_uniform(),
+                        (width + self.num_extra, self.features))
+    bias = self.param('bias', nn.initializers.zeros_init(), (self.features,))
+    y = x @ kernel[:width] + bias
+    if extra is not None:
+      y = y + extra @ kernel[width:]
+    return y
+
+
 def _add_per_ray(x: jax.Array, per_ray: jax.Array) -> jax.Array:
-  """x [R * S, W] (the samples of a ray contiguous) plus per_ray [R, W] on each of its samples."""
+  """x [R * S, W] (the samples of a ray contiguous) plus per_ray [R, W] on each of its samples
+  (per_ray [1, W]: on every sample)."""
   num_rays = per_ray.shape[0]
   return (x.reshape(num_rays, -1, x.shape[-1]) + per_ray[:, None, :]).reshape(x.shape)
 
@@ -241,7 +275,8 @@ class Model(nn.Module):
       colour (given in sRGB, as configs state colours).
     filters: the kernels the model is conditioned on (internal/filters.py), bound to the scene;
       each adds its covariance to every sample and its features to every MLP's input, and reads
-      its parameters from the rays.
+      its parameters from the rays; rays without them (None) are at its identity, decided when
+      tracing, and cost only its conditioning features.
     blurred_view_density: with filters, the density of a blurred sample may depend on the view
       direction: each MLP's density trunk also takes b and b * viewdir, b the sample's blur
       scale (`blur_scale`, 0 for a sharp sample, so sharp density stays view-independent). A
@@ -282,8 +317,9 @@ class Model(nn.Module):
       level also 'rgb' [R, 3], 'acc' [R], 'depth' [R] (depth along the optical axis).
     """
     box = CONTRACTED_BOX if self.contract_scene else self.grid_box
-    prop_mlp = PropMLP(name='PropMLP', grid_box=box)
-    nerf_mlp = NerfMLP(name='NerfMLP', grid_box=box)
+    num_sample_features = BLUR_FEATURES if self.blurred_view_density and self.filters else 0
+    prop_mlp = PropMLP(name='PropMLP', grid_box=box, num_sample_features=num_sample_features)
+    nerf_mlp = NerfMLP(name='NerfMLP', grid_box=box, num_sample_features=num_sample_features)
     t_to_s, s_to_t = stepfun.construct_ray_warps(self.ray_warp, rays.near, rays.far)
     del t_to_s  # Sampling happens in s throughout; only s -> t is needed.
     sdist = jnp.broadcast_to(jnp.array([0.0, 1.0]), rays.near.shape[:-1] + (2,))
@@ -319,13 +355,18 @@ class Model(nn.Module):
     """Density [R, S] and rgb [R, S, 3] (or None) of the Gaussians of the intervals `tdist`."""
     means, covs, t_mean, t_var = render.cast_rays(tdist, rays.origins, rays.directions,
                                                   rays.radii)
+    # Filters whose parameters the rays lack are at their identity, known when tracing: no
+    # covariance and no blur features are computed for them (zero, at no cost), and their
+    # conditioning is the constant of their identity.
+    at_identity = lambda f: getattr(rays, f.field) is None
+    blurring = [f for f in self.filters if not at_identity(f)]
     sample_features = None
-    if self.filters:
-      filter_covs = sum(f.covariance(rays, t_mean, t_var, means) for f in self.filters)
+    if blurring:
+      filter_covs = sum(f.covariance(rays, t_mean, t_var, means) for f in blurring)
       if self.blurred_view_density:
         b = blur_scale(covs, filter_covs, rays.directions)[..., None]  # [R, S, 1]
         sample_features = jnp.concatenate(
-            [b, b * rays.viewdirs[:, None, :]], -1).reshape(-1, 4)
+            [b, b * rays.viewdirs[:, None, :]], -1).reshape(-1, BLUR_FEATURES)
       covs = covs + filter_covs
     if self.contract_scene:
       means, covs = coord.track_linearize(coord.contract, means, covs)
@@ -333,8 +374,12 @@ class Model(nn.Module):
     per_sample = lambda x: jnp.broadcast_to(
         x[:, None, :], (num_rays, num_samples, x.shape[-1])).reshape(num_rays * num_samples, -1)
     conditioning = None
-    if self.filters:
-      conditioning = jnp.concatenate([f.features(rays) for f in self.filters], -1)
+    if blurring:
+      conditioning = jnp.concatenate(
+          [jnp.broadcast_to(f.identity_features(), (num_rays, f.num_features)) if at_identity(f)
+           else f.features(rays) for f in self.filters], -1)
+    elif self.filters:  # The same for every ray: one row, which adds to samples like a bias.
+      conditioning = np.concatenate([f.identity_features() for f in self.filters])[None]
     density, rgb = mlp(means.reshape(-1, 3), covs.reshape(-1, 3, 3), per_sample(rays.viewdirs),
                        conditioning, sample_features)
     density = density.reshape(num_rays, num_samples)

@@ -137,18 +137,23 @@ def apply_filter_kernels(model: models.Model, rng: jax.Array, rays: camera_utils
   """Training rays x∘v: per ray, each filter's parameters from its prior, then a kernel sample.
 
   A fraction `all_sharp_fraction` of the rays (`Config.all_sharp_fraction`) gets every filter's
-  identity parameters instead, whatever the priors drew.
+  identity parameters instead, whatever the priors drew. A filter whose prior is always sharp
+  (`sharp_fraction` >= 1) is left at its identity when tracing: no parameters on the rays, so
+  none of its blur is traced (models.Model).
   """
   key_params, key_perturb = jax.random.split(rng)
+  blurring = []
   for i, f in enumerate(model.filters):
-    rays = f.sample_params(jax.random.fold_in(key_params, i), rays)
-  if model.filters and all_sharp_fraction > 0:
+    if f.sharp_fraction < 1:
+      rays = f.sample_params(jax.random.fold_in(key_params, i), rays)
+      blurring.append(f)
+  if blurring and all_sharp_fraction > 0:
     key_sharp = jax.random.fold_in(key_params, len(model.filters))
     sharp = jax.random.uniform(key_sharp, rays.near.shape) < all_sharp_fraction  # [R, 1].
-    for f in model.filters:
+    for f in blurring:
       identity = getattr(f.identity_params(rays), f.field)
       rays = rays.replace(**{f.field: jnp.where(sharp, identity, getattr(rays, f.field))})
-  return filters_lib.perturb_in_order(model.filters, key_perturb, rays)
+  return filters_lib.perturb_in_order(tuple(blurring), key_perturb, rays)
 
 
 def data_loss(config: configs.Config, rendered: jax.Array, target: jax.Array) -> jax.Array:
@@ -208,15 +213,12 @@ def make_train_step(model: models.Model, config: configs.Config, mesh: Mesh):
 def make_render_fn(model: models.Model, params) -> Callable[[camera_utils.Rays], dict]:
   """Deterministic rendering of a chunk of rays, one evaluation per pixel: NeRF-level rgb,
   depth and acc. Filter parameters are read from the rays; rays that carry none for a filter
-  are rendered with its identity (sharp) parameters."""
+  are rendered with its identity (sharp) parameters, and none of its blur is traced."""
   return jax.jit(functools.partial(_render_once, model, params))
 
 
 def _render_once(model: models.Model, params, rays: camera_utils.Rays) -> dict:
   """One evaluation per ray (filters without parameters on the rays at their identity)."""
-  for f in model.filters:
-    if getattr(rays, f.field) is None:  # Static: decided when tracing.
-      rays = f.identity_params(rays)
   out = model.apply({'params': params}, None, rays, 1.0)[-1]
   return {k: out[k] for k in ('rgb', 'depth', 'acc')}
 
@@ -289,8 +291,7 @@ def make_monte_carlo_render_fn(
   @jax.jit
   def one_sample(rays, key):
     rays = filters_lib.perturb_in_order(kernel_filters, key, rays)
-    for f in model.filters:
-      rays = f.identity_params(rays)
+    rays = rays.replace(**{f.field: None for f in model.filters})  # The sharp model.
     out = model.apply({'params': params}, None, rays, 1.0)[-1]
     return {k: out[k] for k in ('rgb', 'depth', 'acc')}
 

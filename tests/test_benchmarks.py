@@ -27,11 +27,13 @@ def test_speedup_interpolates_monte_carlo_in_log_time():
 def test_within_2_percent_is_unknown_when_a_cost_is_missing():
   assert cost_of_features.within_2_percent([0.01, -0.02, 0.0]) is True
   assert cost_of_features.within_2_percent([0.01, 0.025]) is False
+  assert cost_of_features.within_2_percent([-0.05, 0.02]) is True  # Faster costs nothing.
   assert cost_of_features.within_2_percent([0.01, None]) is None
 
 
-def _variant(seconds: float, flops: float, bytes_: float) -> types.SimpleNamespace:
-  costs = {'flops': flops, 'bytes': bytes_}
+def _variant(seconds: float, flops: float, bytes_: float,
+             graph: str = 'plain') -> types.SimpleNamespace:
+  costs = {'flops': flops, 'bytes': bytes_, 'graph': graph}
   return types.SimpleNamespace(render_seconds=[seconds, 2 * seconds],
                                step_seconds=[seconds, 2 * seconds],
                                costs={'render': costs, 'step': dict(costs)})
@@ -39,8 +41,11 @@ def _variant(seconds: float, flops: float, bytes_: float) -> types.SimpleNamespa
 
 def test_overheads_are_ratios_to_the_plain_builds_per_round():
   variants = {'plain': [_variant(1.0, 100.0, 1000.0), _variant(1.0, 100.0, 1000.0)],
-              'lens': [_variant(1.1, 101.0, 1030.0), _variant(1.3, 101.0, 1030.0)]}
+              'lens': [_variant(1.1, 101.0, 1030.0, 'lens'), _variant(1.3, 101.0, 1030.0, 'lens')],
+              'not_enabled': [_variant(1.05, 100.0, 1000.0)]}
   lens = cost_of_features.overheads(variants)['lens']
+  assert not lens['render_same_graph_as_plain'] and not lens['step_same_graph_as_plain']
+  assert cost_of_features.overheads(variants)['not_enabled']['render_same_graph_as_plain']
   assert lens['render_build_ratios'] == pytest.approx([0.1, 0.3])
   assert lens['render_overhead'] == pytest.approx(0.2)
   assert lens['step_flops_overhead'] == pytest.approx(0.01)
@@ -84,3 +89,14 @@ def test_tables_are_what_their_json_says(module, name, tmp_path):
   if name.startswith('time'):
     assert 'ours, aperture in 4 parts (4 evaluations)' in written
     assert 'ours, exposure in 2 parts (2 evaluations)' in written
+
+
+def test_program_digest_tells_the_same_computation_from_another():
+  import jax
+  import jax.numpy as jnp
+  x = jnp.ones((8, 8))
+  twice = cost_of_features.costs_of(jax.jit(lambda a: a @ a * 2.0), x)
+  again = cost_of_features.costs_of(jax.jit(lambda b: b @ b * 2.0), x)
+  other = cost_of_features.costs_of(jax.jit(lambda a: a @ a * 3.0), x)
+  assert twice['graph'] == again['graph'] != other['graph']
+  assert twice['flops'] is None or twice['flops'] > 0

@@ -8,6 +8,7 @@ real `python <script>` process.
 
 import dataclasses
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -220,3 +221,23 @@ def test_the_scripts_answer_like_the_table(name, make_blender_scene, tmp_path):
   _check_one_line(case, result.stderr, scene, str(tmp_path))
   assert not result.stdout
   assert _snapshot(tmp_path) == before, 'files were written'
+
+
+@pytest.mark.parametrize('text, kernel, expected', [
+    ('', 'exposure', []), ('2,4', 'exposure', [2, 4]), ('4, 9', 'aperture', [4, 9]),
+    ('3', 'exposure', [3])])
+def test_part_counts_parse(text, kernel, expected):
+  import argparse
+  assert cli.parse_part_counts(argparse.ArgumentParser(), '--parts', text, kernel) == expected
+
+
+@pytest.mark.parametrize('text, kernel, message', [
+    ('3', 'aperture', r'--parts: the aperture splits into \(1, 4, 9\)'),
+    ('0,2', 'exposure', '--parts: need K >= 1'),
+    ('2,x', 'exposure', '--parts: comma-separated integers')])
+def test_bad_part_counts_name_the_flag(text, kernel, message, capsys):
+  import argparse
+  with pytest.raises(SystemExit) as exit_info:
+    cli.parse_part_counts(argparse.ArgumentParser(), '--parts', text, kernel)
+  assert exit_info.value.code == 2
+  assert re.search(message, capsys.readouterr().err)

@@ -108,3 +108,18 @@ def test_time_and_score_times_repeats_after_compilation(monkeypatch):
   scores = evaluation.time_and_score(render_fn, views[:1], references[:1], chunk_size=20)
   assert scores['timed_renders'] == 3 and len(calls) == 4
   assert scores['seconds_per_image'] == pytest.approx(0.1)
+
+
+def test_interleaved_time_ratio_alternates_after_compiling_each(monkeypatch):
+  rng = np.random.default_rng(2)
+  view = _random_view(rng)
+  clock = _FakeClock()
+  monkeypatch.setattr(evaluation, 'time', clock)
+  fast, fast_calls = _fake_render_fn(clock, 5.0, 0.1)
+  slow, slow_calls = _fake_render_fn(clock, 9.0, 0.3)
+  result = evaluation.interleaved_time_ratio(slow, view, fast, view, chunk_size=20, rounds=4)
+  # One compiling call each (not timed into the ratio), then 4 timed rounds of both.
+  assert len(fast_calls) == len(slow_calls) == 5
+  assert result['ratio'] == pytest.approx(3.0)
+  assert result['seconds_a'] == pytest.approx(0.3) and result['seconds_b'] == pytest.approx(0.1)
+  assert result['rounds'] == 4

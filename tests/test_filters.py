@@ -1,6 +1,8 @@
 """The filter interface wired into the model: what A = 0 leaves alone, what a lens changes, and
 that a model without filters is the plain one."""
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -108,6 +110,10 @@ def test_bad_lens_config_is_a_user_error():
     filters.LensFilter(aperture_shape='hexagon')
   with pytest.raises(errors.FilteredNerfError, match='aperture_range'):
     filters.LensFilter(aperture_range=(0.5, 0.1))
+  with pytest.raises(errors.FilteredNerfError, match=r'LensFilter.sharp_fraction.*1\.5'):
+    filters.LensFilter(sharp_fraction=1.5)
+  with pytest.raises(errors.FilteredNerfError, match='MotionFilter.sharp_fraction'):
+    filters.MotionFilter(sharp_fraction=-0.1)
 
 
 @pytest.fixture
@@ -471,3 +477,56 @@ def test_blurred_view_density_leaves_sharp_renders_alone(lens):
   zeroed, random = with_extra_weights(0.0), with_extra_weights(3.0)
   np.testing.assert_array_equal(render(zeroed, 0.0), render(random, 0.0))
   assert np.abs(render(zeroed, 0.3) - render(random, 0.3)).max() > 1e-4
+
+
+@pytest.mark.parametrize('blurred_view_density', [False, True])
+def test_rays_without_filter_parameters_trace_no_blur_and_render_the_identity(
+    lens, motion, monkeypatch, blurred_view_density):
+  """A sharp render (rays without a filter's parameters) is decided when tracing: the filters'
+  covariances are never called, and the render equals one with explicit identity parameters
+  (zero covariances, zero blur features), which does call them."""
+  rays = _rays(32)
+  model = models.Model(num_prop_samples=8, num_nerf_samples=4, filters=(motion, lens),
+                       blurred_view_density=blurred_view_density)
+  identity = motion.identity_params(lens.identity_params(rays))
+  params = model.init(jax.random.PRNGKey(0), None, identity, 1.0)['params']
+  render_fn = lambda r: np.asarray(train_utils.make_render_fn(model, params)(r)['rgb'])
+  explicit = render_fn(identity)
+  called = []
+  for kind in (filters.LensFilter, filters.MotionFilter):
+    original = kind.covariance
+    def spy(self, *args, original=original):
+      called.append(type(self).__name__)
+      return original(self, *args)
+    monkeypatch.setattr(kind, 'covariance', spy)
+  np.testing.assert_allclose(render_fn(rays), explicit, atol=1e-6)
+  assert called == []
+  render_fn(identity)
+  assert sorted(set(called)) == ['LensFilter', 'MotionFilter']
+  # One filter at its identity, the other blurring: only the blurring one's covariance.
+  called.clear()
+  render_fn(rays.replace(lens=np.broadcast_to(np.float32([3.0, 0.2]), (32, 2))))
+  assert set(called) == {'LensFilter'}
+
+
+def test_a_filter_whose_prior_is_always_sharp_is_traced_as_its_identity(lens, motion):
+  """sharp_fraction = 1: training rays get no parameters of that filter (so the model traces
+  none of its blur), and the other filter's draws are the same as with it blurring."""
+  rays = _rays(64)
+  model = models.Model(filters=(motion, lens))
+  key = jax.random.PRNGKey(3)
+  both = train_utils.apply_filter_kernels(model, key, rays, 0.25)
+  always_sharp_lens = dataclasses.replace(lens, sharp_fraction=1.0)
+  only_motion = train_utils.apply_filter_kernels(
+      model.clone(filters=(motion, always_sharp_lens)), key, rays, 0.25)
+  assert only_motion.lens is None and both.lens is not None
+  np.testing.assert_array_equal(only_motion.motion, both.motion)
+  assert np.asarray(only_motion.motion).any()
+
+
+def test_identity_features_are_the_features_of_every_identity_ray(lens, motion):
+  rng = np.random.default_rng(4)
+  rays = _rays(16).replace(far=rng.uniform(2.5, 60.0, (16, 1)).astype(np.float32))
+  for f in (lens, motion, filters.LensFilter(aperture_shape='disk').with_scene(2.0, 6.0, 1.0)):
+    expected = np.broadcast_to(f.identity_features(), (16, f.num_features))
+    np.testing.assert_array_equal(np.asarray(f.features(f.identity_params(rays))), expected)
