@@ -73,11 +73,7 @@ def time_and_score(
     the views after the first and repeats of the last view (`MIN_TIMINGS`,
     `MIN_TIMING_SECONDS`); 'timed_renders', how many renders that median is over.
   """
-  def timed_render(rays, index):
-    start = time.perf_counter()
-    out = models.render_image(render_fn, rays, chunk_size)
-    rgb = out['rgb'] if finish is None else finish(out, index)
-    return rgb, time.perf_counter() - start
+  timed_render = lambda rays, index: _timed_render(render_fn, rays, chunk_size, finish, index)
 
   metrics, seconds = [], []
   for index, (rays, reference) in enumerate(zip(views, references)):
@@ -96,6 +92,17 @@ def time_and_score(
           'timed_renders': len(timings)}
 
 
+def _timed_render(render_fn: Callable[[camera_utils.Rays], dict], rays: camera_utils.Rays,
+                  chunk_size: int, finish: Callable[[dict, int], np.ndarray] | None = None,
+                  index: int = 0) -> tuple[np.ndarray, float]:
+  """A view's linear RGB (the rendering's 'rgb', or `finish(rendering, index)`) and the seconds
+  that rendering and finishing took."""
+  start = time.perf_counter()
+  out = models.render_image(render_fn, rays, chunk_size)
+  rgb = out['rgb'] if finish is None else finish(out, index)
+  return rgb, time.perf_counter() - start
+
+
 # Rounds of `interleaved_time_ratio`: enough for its median to sit still on a noisy machine.
 RATIO_ROUNDS = 7
 
@@ -111,11 +118,7 @@ def interleaved_time_ratio(
   'seconds_a' / 'seconds_b' the medians of each. (Taken minutes apart, the ratio of one
   model's one-evaluation and sharp renders read 1.02 in one run and 1.16 in another here.)
   """
-  def seconds(render_fn, rays):
-    start = time.perf_counter()
-    models.render_image(render_fn, rays, chunk_size)
-    return time.perf_counter() - start
-
+  seconds = lambda render_fn, rays: _timed_render(render_fn, rays, chunk_size)[1]
   seconds(render_a, rays_a)
   seconds(render_b, rays_b)
   times = np.array([(seconds(render_a, rays_a), seconds(render_b, rays_b))
