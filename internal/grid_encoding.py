@@ -24,7 +24,9 @@ two approximations of E_{x ~ N(mu, Sigma)}[f_l(x)] combined:
   1. Multisampling: L L^T = Sigma (`cholesky_3x3`), and the u_k are K fixed offsets with mean 0
      and second moment I (`unit_offsets`): K = 6, the symmetric points +-sqrt(3) e_i (the
      unscented transform's sigma points; odd moments vanish, so the average is exact for every
-     polynomial of degree <= 3), or K = 4, a regular tetrahedron (exact to degree 2). The points
+     polynomial of degree <= 3), K = 12, six symmetric pairs whose coordinates on every axis are
+     12 (nearly) evenly spaced values (also exact to degree 3, and a finer sampling of a long
+     spread), or K = 4, a regular tetrahedron (exact to degree 2). The points
      mu + L u_k have exactly the Gaussian's mean and covariance. This captures what varies
      smoothly at the Gaussian's scale, in the directions Sigma spreads: an anisotropic Sigma (a
      lens beam, a motion streak) blurs along its long axes only. K = 1 (the mean alone) skips
@@ -47,13 +49,17 @@ residual h: E_N(mu, Sigma)[f] = E_{y ~ N(mu, Sigma - h I)} E_{z ~ N(y, h I)}[f(z
 approximated as above. For a long thin Gaussian (a motion streak: rank one plus the pixel
 cone's small variance) h is the small variance, so fine levels keep the detail across the streak
 that the isotropic attenuation (s2 = tr/3 of the streak) erases in every direction; the
-multisamples alone average along it. Its offsets are the 6 points +-sqrt(3) e_i turned by a fixed
-rotation (`ROTATED_OFFSETS_ROTVEC`) so that every axis sees 6 distinct, evenly spread positions:
-a rank-one Sigma - h I then places its 6 points along the streak (near the midpoints of 6 equal
-bins of the box the exposure sweeps) instead of 2 at the ends and 4 at the centre. Levels finer
-than the points' spacing would show 6 copies of their detail along a long streak, so the level
-attenuation also covers the variance each point stands for, tr(Sigma - h I) / 35
-(`SPACING_VARIANCE_FRACTION`): s2 = h + tr(Sigma - h I) / 35.
+multisamples alone average along it. Its offsets (`spread_offsets`) must spread every axis: a
+rank-one Sigma - h I places the points at mu + sqrt(r) d u_k0 (the Cholesky factor's first column
+times the offsets' first coordinates), so K points along a streak need K distinct, evenly spread
+coordinates. K = 12: the 12-point set, evenly spaced on its first and third axes by
+construction. K = 6: +-sqrt(3) e_i turned by a fixed rotation (`ROTATED_OFFSETS_ROTVEC`) so that
+every axis sees 6 distinct, evenly spread positions (near the midpoints of 6 equal bins of the
+box the exposure sweeps) instead of 2 at the ends and 4 at the centre. Levels finer than the
+points' spacing would show K copies of their detail along a long streak, so the level
+attenuation also covers the variance each point stands for, tr(Sigma - h I) / (K^2 - 1)
+(`spacing_variance_fraction`: a box of the points' spacing, for K evenly spaced values of unit
+second moment): s2 = h + tr(Sigma - h I) / (K^2 - 1).
 
 Tested against brute force (tests/test_grid_encoding.py): the multisample average matches the
 Monte Carlo Gaussian average to 0.02 for features varying over 12 cells under Gaussians up to
@@ -84,9 +90,19 @@ _HASH_PRIMES = (1, 2654435761, 805459861)
 # tests/test_grid_encoding.py checks the spread it gives.
 ROTATED_OFFSETS_ROTVEC = (1.484, -1.124, 0.481)
 ATTENUATIONS = ('isotropic', 'residual')
-# The residual mode's level attenuation adds tr(Sigma - h I) / 35: for a rank-one spread of
-# variance r its 6 points are sqrt(12 r / 35) apart, and a box that wide has variance r / 35.
-SPACING_VARIANCE_FRACTION = 1 / 35
+# Half of the 12-point offsets (the other half is its negative): the first and third columns are
+# signed permutations of (1, 3, 5, 7, 9, 11) * sqrt(3 / 143), the 12 evenly spaced symmetric
+# values of unit second moment; no signed permutation of them is orthogonal to both, so the second
+# column is the closest orthogonal one (each sorted |value| within 0.012 of them), found by a
+# numerical search (Nelder-Mead from 400 random starts over the orthogonal complement).
+# `unit_offsets` makes the moments exact; tests/test_grid_encoding.py checks the spacing.
+_HALF_OFFSETS_12 = (
+    (0.144841, -1.592281, 1.593255),
+    (0.434524, -1.300565, -1.303572),
+    (0.724207, 0.729289, 1.013890),
+    (1.013890, 1.021005, -0.144841),
+    (1.303572, -0.425419, -0.724207),
+    (1.593255, -0.133703, 0.434524))
 # Relative jitter added to the diagonal before the Cholesky factorisation, in units of the mean
 # variance tr(Sigma)/3: keeps singular covariances (rank-1 streaks) factorisable, and is exactly
 # zero for a zero covariance.
@@ -197,14 +213,22 @@ def cholesky_3x3(cov: jax.Array) -> jax.Array:
 
 
 def unit_offsets(num_points: int = 6) -> np.ndarray:
-  """Multisample offsets u_k [K, 3] with mean 0 and second moment I (K = 6 or 4), or the mean
-  alone (K = 1).
+  """Multisample offsets u_k [K, 3] with mean 0 and second moment I (K = 12, 6 or 4), or the
+  mean alone (K = 1).
 
-  6: +-sqrt(3) e_i, symmetric (odd moments vanish: exact for polynomials of degree <= 3);
+  12: six pairs +-u whose coordinates on every axis are 12 (nearly) evenly spaced values
+      (`_HALF_OFFSETS_12`), symmetric (exact for polynomials of degree <= 3);
+  6: +-sqrt(3) e_i, symmetric (exact for degree <= 3);
   4: the regular tetrahedron (+-1, +-1, +-1) with an even number of minus signs (exact for
      degree <= 2);
   1: the origin: no multisampling, the encoding keeps only the level attenuation.
   """
+  if num_points == 12:
+    half = np.asarray(_HALF_OFFSETS_12, np.float64)
+    # Whitened so that the second moment is I to float precision (the table is rounded).
+    eigval, eigvec = np.linalg.eigh(half.T @ half / 6)
+    half = half @ (eigvec / np.sqrt(eigval)) @ eigvec.T
+    return np.concatenate([half, -half], axis=0).astype(np.float32)
   if num_points == 6:
     eye = np.sqrt(3.0) * np.eye(3, dtype=np.float32)
     return np.concatenate([eye, -eye], axis=0)
@@ -212,7 +236,7 @@ def unit_offsets(num_points: int = 6) -> np.ndarray:
     return np.array([[1, 1, 1], [1, -1, -1], [-1, 1, -1], [-1, -1, 1]], np.float32)
   if num_points == 1:
     return np.zeros((1, 3), np.float32)
-  raise ValueError(f'num_points must be 1, 4 or 6, got {num_points}')
+  raise ValueError(f'num_points must be 1, 4, 6 or 12, got {num_points}')
 
 
 @functools.cache
@@ -227,6 +251,27 @@ def rotated_offsets() -> np.ndarray:
   offsets = unit_offsets(6) @ rotation.T
   offsets.flags.writeable = False  # Shared by every caller of the cache.
   return offsets
+
+
+RESIDUAL_NUM_POINTS = (6, 12)
+
+
+def spread_offsets(num_points: int) -> np.ndarray:
+  """The residual mode's offsets [K, 3] (K in `RESIDUAL_NUM_POINTS`): K distinct, evenly spread
+  coordinates on every axis (see the module docstring)."""
+  if num_points == 6:
+    return rotated_offsets()
+  if num_points == 12:
+    return unit_offsets(12)
+  raise ValueError(f'attenuation "residual" needs num_points in {RESIDUAL_NUM_POINTS}, '
+                   f'got {num_points}')
+
+
+def spacing_variance_fraction(num_points: int) -> float:
+  """1 / (K^2 - 1): the variance of a box as wide as the spacing of K evenly spaced values of
+  unit second moment (K = 6: 1/35), the share of a rank-one spread each residual point stands
+  for."""
+  return 1 / (num_points**2 - 1)
 
 
 def multisample(mean: jax.Array, cov: jax.Array, offsets: np.ndarray) -> jax.Array:
@@ -285,8 +330,8 @@ def encode(tables: Sequence[jax.Array], mean: jax.Array, cov: jax.Array,
     resolutions: static, per level.
     num_points: multisamples per Gaussian (`unit_offsets`); the cost grows linearly with it.
     attenuation: 'isotropic' (multisamples and level attenuation both of Sigma) or 'residual'
-      (multisamples of Sigma - h I with the rotated offsets, attenuation of h and of the
-      points' spacing; num_points 6).
+      (multisamples of Sigma - h I with `spread_offsets`, attenuation of h and of the
+      points' spacing; num_points in `RESIDUAL_NUM_POINTS`).
 
   Returns:
     [N, L * F] features, level-major.
@@ -295,16 +340,16 @@ def encode(tables: Sequence[jax.Array], mean: jax.Array, cov: jax.Array,
     points = multisample(mean, cov, unit_offsets(num_points))            # [N, K, 3]
     weights = level_weights(cov, resolutions)
   elif attenuation == 'residual':
-    if num_points != 6:
-      raise ValueError(f'attenuation "residual" needs num_points 6, got {num_points}')
+    offsets = spread_offsets(num_points)
     # The split point is held constant under differentiation: the gradient through h is not
     # needed (covariances carry no trained parameters) and overflows for nearly singular Sigma.
     residual = jax.lax.stop_gradient(harmonic_variance(cov))
     spread = cov - residual[..., None, None] * jnp.eye(3, dtype=cov.dtype)
-    points = multisample(mean, spread, rotated_offsets())
-    # Each of the 6 points stands for a sixth of the spread: levels finer than the points'
-    # spacing along a long streak would show 6 copies of their detail, so they fade too.
-    spacing_variance = jnp.trace(spread, axis1=-2, axis2=-1) * SPACING_VARIANCE_FRACTION
+    points = multisample(mean, spread, offsets)
+    # Each of the K points stands for a K-th of the spread: levels finer than the points'
+    # spacing along a long streak would show K copies of their detail, so they fade too.
+    spacing_variance = (jnp.trace(spread, axis1=-2, axis2=-1)
+                        * spacing_variance_fraction(num_points))
     weights = level_weights_of_variance(residual + spacing_variance, resolutions)
   else:
     raise ValueError(f'attenuation must be one of {ATTENUATIONS}, got {attenuation!r}')

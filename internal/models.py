@@ -187,10 +187,11 @@ class MLP(nn.Module):
       raise errors.FilteredNerfError(
           f'{name}.grid_attenuation: {self.grid_attenuation!r} is not one of '
           f'{grid_encoding.ATTENUATIONS}')
-    if self.grid_attenuation == 'residual' and self.grid_multisamples != 6:
+    if (self.grid_attenuation == 'residual'
+        and self.grid_multisamples not in grid_encoding.RESIDUAL_NUM_POINTS):
       raise errors.FilteredNerfError(
-          f'{name}.grid_attenuation: "residual" needs {name}.grid_multisamples = 6, got '
-          f'{self.grid_multisamples}')
+          f'{name}.grid_attenuation: "residual" needs {name}.grid_multisamples in '
+          f'{grid_encoding.RESIDUAL_NUM_POINTS}, got {self.grid_multisamples}')
     return GridEncoding(
         box=self.grid_box, num_levels=self.grid_num_levels,
         min_resolution=self.grid_min_resolution, max_resolution=self.grid_max_resolution,

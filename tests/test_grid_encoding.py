@@ -108,12 +108,12 @@ def test_zero_covariance_gives_exactly_the_plain_lookup():
   plain = ge.grid_lookup(tables, mean, resolutions).reshape(20, -1)
   encoded = ge.encode(tables, mean, jnp.zeros((20, 3, 3)), resolutions, 1)
   np.testing.assert_array_equal(np.asarray(encoded), np.asarray(plain))
-  for k in (4, 6):  # The mean of k equal lookups: equal up to float32 rounding.
+  for k in (4, 6, 12):  # The mean of k equal lookups: equal up to float32 rounding.
     encoded = ge.encode(tables, mean, jnp.zeros((20, 3, 3)), resolutions, k)
     np.testing.assert_allclose(np.asarray(encoded), np.asarray(plain), rtol=3e-7, atol=3e-7)
 
 
-@pytest.mark.parametrize('offsets', ['4', '6', 'rotated'])
+@pytest.mark.parametrize('offsets', ['4', '6', '12', 'rotated'])
 def test_multisamples_have_the_gaussians_mean_and_covariance(offsets):
   offsets = ge.rotated_offsets() if offsets == 'rotated' else ge.unit_offsets(int(offsets))
   rng = np.random.default_rng(3)
@@ -350,7 +350,7 @@ def test_residual_grid_model_renders_and_bad_attenuations_are_user_errors():
   with pytest.raises(errors.FilteredNerfError, match='NerfMLP.grid_attenuation'):
     init()
   gin.parse_config("NerfMLP.grid_attenuation = 'residual'\nNerfMLP.grid_multisamples = 4")
-  with pytest.raises(errors.FilteredNerfError, match='grid_multisamples = 6'):
+  with pytest.raises(errors.FilteredNerfError, match=r'grid_multisamples in \(6, 12\)'):
     init()
 
 
@@ -458,6 +458,20 @@ def test_rotated_offsets_keep_the_moments_and_spread_every_axis():
     assert np.abs(values).max() < 1.65   # ... inside the +-sqrt(3) of a uniform's support.
 
 
+def test_twelve_offsets_keep_the_moments_and_space_every_axis_evenly():
+  u = ge.unit_offsets(12).astype(np.float64)
+  np.testing.assert_allclose(u.mean(0), 0, atol=1e-7)
+  np.testing.assert_allclose(u.T @ u / 12, np.eye(3), atol=1e-6)
+  np.testing.assert_allclose(u[:6], -u[6:])  # Symmetric: odd moments vanish.
+  # The 12 evenly spaced values of unit second moment, +-(1, 3, ..., 11) sqrt(3 / 143).
+  even = np.arange(-11, 12, 2) * np.sqrt(3 / 143)
+  for axis, tolerance in ((0, 1e-5), (1, 0.012), (2, 1e-5)):
+    np.testing.assert_allclose(np.sort(u[:, axis]), even, atol=tolerance)
+  assert ge.spacing_variance_fraction(6) == 1 / 35
+  # The box variance of the spacing of those values: (2 sqrt(3 / 143))^2 / 12 = 1 / 143.
+  np.testing.assert_allclose(ge.spacing_variance_fraction(12), (np.diff(even)[0])**2 / 12)
+
+
 
 def test_rotated_offsets_are_concrete_when_first_computed_inside_a_trace():
   # The cache must hold numbers, not a tracer of whichever jit first asked (a training run's
@@ -488,16 +502,18 @@ def _streaks(rng, num, length_cells, width_cells, n):
 
 def _random_level_under_streaks(seed, num, length_cells, mean_range):
   """A random (hashed) level at resolution 64 under `num` streaks `length_cells` long and
-  0.1 cell wide (means uniform in `mean_range`). Returns a function of an attenuation mode giving
-  the RMS error of `encode` against the Monte Carlo average, and the average's own RMS."""
+  0.1 cell wide (means uniform in `mean_range`). Returns a function of an attenuation mode (and
+  a number of multisamples, 6 unless given) giving the RMS error of `encode` against the Monte
+  Carlo average, and the average's own RMS."""
   rng = np.random.default_rng(seed)
   resolutions = (64,)
   tables = _random_tables(rng, resolutions, 2**12, 1)
   mean = jnp.asarray(rng.uniform(*mean_range, size=(num, 3)).astype(np.float32))
   cov = _streaks(rng, num, length_cells, 0.1, 64)
   mc = _monte_carlo(tables, resolutions, np.asarray(mean), cov, num=1 << 13).reshape(num, -1)
-  rms_error = lambda mode: float(np.sqrt(np.mean(np.square(
-      np.asarray(ge.encode(tables, mean, jnp.asarray(cov), resolutions, 6, mode)) - mc))))
+  rms_error = lambda mode, num_points=6: float(np.sqrt(np.mean(np.square(
+      np.asarray(ge.encode(tables, mean, jnp.asarray(cov), resolutions, num_points, mode))
+      - mc))))
   return rms_error, float(np.sqrt(np.mean(np.square(mc))))
 
 
@@ -515,15 +531,25 @@ def test_residual_attenuation_fades_levels_finer_than_its_points_spacing_on_long
     monkeypatch):
   # Streaks 12 cells long: the 6 points are 2 cells apart, and the level read there alone
   # shows 6 copies of its detail. Fading the level by the points' spacing
-  # (SPACING_VARIANCE_FRACTION) brings the error clearly under that of the same split without
+  # (spacing_variance_fraction) brings the error clearly under that of the same split without
   # it, and under the isotropic attenuation's.
   rms_error, rms_mc = _random_level_under_streaks(15, 60, 12.0, (0.3, 0.7))
   err = {mode: rms_error(mode) for mode in ('isotropic', 'residual')}
-  monkeypatch.setattr(ge, 'SPACING_VARIANCE_FRACTION', 0.0)
+  monkeypatch.setattr(ge, 'spacing_variance_fraction', lambda num_points: 0.0)
   err['residual_without_spacing'] = rms_error('residual')
   assert err['residual'] < 0.9 * err['residual_without_spacing'], err
   assert err['residual'] < 0.9 * err['isotropic'], err
   assert err['residual'] < 0.7 * rms_mc, (err, rms_mc)
+
+
+@pytest.mark.parametrize('length_cells', [12.0, 24.0])
+def test_twelve_residual_points_follow_long_streaks_closer_than_six(length_cells):
+  # On streaks 12 cells long, 12 points are 1 cell apart where 6 are 2: fewer fine levels need
+  # fading and the average along the streak is finer (RMS error 0.66 and 0.75 of the 6 points'
+  # at 12 and 24 cells; on streaks 3 to 6 cells long the two are within 15% of each other).
+  rms_error, _ = _random_level_under_streaks(15, 60, length_cells, (0.3, 0.7))
+  err = {k: rms_error('residual', k) for k in (6, 12)}
+  assert err[12] < 0.85 * err[6], err
 
 
 def test_residual_attenuation_averages_a_smooth_level_along_a_streak_like_monte_carlo():
@@ -550,7 +576,7 @@ def test_residual_attenuation_averages_a_smooth_level_along_a_streak_like_monte_
 def test_encode_rejects_bad_attenuation_settings():
   tables = [jnp.zeros((9**3, 1), jnp.float32)]
   mean, cov = jnp.full((2, 3), 0.5), jnp.zeros((2, 3, 3))
-  with pytest.raises(ValueError, match='num_points 6'):
+  with pytest.raises(ValueError, match='num_points in'):
     ge.encode(tables, mean, cov, (8,), 4, 'residual')
   with pytest.raises(ValueError, match='attenuation'):
     ge.encode(tables, mean, cov, (8,), 6, 'anisotropic')

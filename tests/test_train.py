@@ -75,6 +75,7 @@ def test_checkpoint_round_trip_is_bit_exact(blender_scene, tmp_path):
   assert int(restored.step) == 7
 
 
+@pytest.mark.slow
 def test_resuming_after_an_interruption_continues_the_same_run(blender_scene, tmp_path, monkeypatch):
   straight = str(tmp_path / 'straight')
   train.main(_args(blender_scene, straight))
@@ -105,6 +106,7 @@ def test_resuming_after_an_interruption_continues_the_same_run(blender_scene, tm
 _TIMING_FIELDS = ('steps_per_second', 'rays_per_second', 'train_seconds', 'time')
 
 
+@pytest.mark.slow
 def test_the_same_seed_repeats_the_loss_curve_exactly(blender_scene, tmp_path):
   runs = []
   for name in ('first', 'second'):
@@ -148,6 +150,7 @@ print('OK')
 '''
 
 
+@pytest.mark.slow
 def test_data_parallel_over_two_devices_matches_one(blender_scene):
   env = dict(os.environ, XLA_FLAGS='--xla_force_host_platform_device_count=2',
              PYTHONPATH=REPO)
@@ -176,6 +179,7 @@ def test_a_non_finite_step_is_skipped_and_counted(blender_scene):
   assert bool(stats['finite']) and int(state.skipped_steps) == 1
 
 
+@pytest.mark.slow
 def test_eval_and_render_commands_write_their_outputs(blender_scene, tmp_path):
   import eval as eval_command
   import render as render_command
@@ -213,6 +217,7 @@ def _train_and_render_in_parts(blender_scene, tmp_path, filter_name: str, blur: 
   return args, one
 
 
+@pytest.mark.slow
 def test_render_splits_a_motion_exposure_into_parts(blender_scene, tmp_path):
   import render as render_command
   motion = ['--split', 'test', '--motion', '0.02,0,0.03,0.2,0.1,0']
@@ -237,6 +242,7 @@ def test_render_splits_a_motion_exposure_into_parts(blender_scene, tmp_path):
                              np.outer([0, 0.5, 1], [0.02, 0, 0.03, 0.2, 0.1, 0]), rtol=1e-6)
 
 
+@pytest.mark.slow
 def test_render_splits_a_gaussian_aperture_into_parts(blender_scene, tmp_path):
   _train_and_render_in_parts(blender_scene, tmp_path, 'LensFilter',
                              ['--split', 'test', '--focus', '3.0', '--aperture', '0.3'],
@@ -262,6 +268,7 @@ def _train_env(cache_dir) -> dict:
 _FAULT_BINDINGS = ('Config.max_steps = 200', 'Config.checkpoint_every = 10')
 
 
+@pytest.mark.slow
 def test_training_killed_at_random_points_resumes_to_the_same_run(blender_scene, tmp_path):
   """SIGKILL train.py three times, each at a random moment after a new checkpoint appears (mid
   step, mid metrics line or mid save: saving takes most of the time here), resume each time."""
