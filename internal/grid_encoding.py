@@ -90,6 +90,8 @@ _HASH_PRIMES = (1, 2654435761, 805459861)
 # tests/test_grid_encoding.py checks the spread it gives.
 ROTATED_OFFSETS_ROTVEC = (1.484, -1.124, 0.481)
 ATTENUATIONS = ('isotropic', 'residual')
+# Multisample counts `unit_offsets` has offsets for.
+NUM_POINTS = (1, 4, 6, 12)
 # Half of the 12-point offsets (the other half is its negative): the first and third columns are
 # signed permutations of (1, 3, 5, 7, 9, 11) * sqrt(3 / 143), the 12 evenly spaced symmetric
 # values of unit second moment; no signed permutation of them is orthogonal to both, so the second
@@ -236,7 +238,7 @@ def unit_offsets(num_points: int = 6) -> np.ndarray:
     return np.array([[1, 1, 1], [1, -1, -1], [-1, 1, -1], [-1, -1, 1]], np.float32)
   if num_points == 1:
     return np.zeros((1, 3), np.float32)
-  raise ValueError(f'num_points must be 1, 4, 6 or 12, got {num_points}')
+  raise ValueError(f'num_points must be one of {NUM_POINTS}, got {num_points}')
 
 
 @functools.cache

@@ -187,6 +187,10 @@ class MLP(nn.Module):
       raise errors.FilteredNerfError(
           f'{name}.grid_attenuation: {self.grid_attenuation!r} is not one of '
           f'{grid_encoding.ATTENUATIONS}')
+    if self.grid_multisamples not in grid_encoding.NUM_POINTS:
+      raise errors.FilteredNerfError(
+          f'{name}.grid_multisamples: must be one of {grid_encoding.NUM_POINTS}, got '
+          f'{self.grid_multisamples}')
     if (self.grid_attenuation == 'residual'
         and self.grid_multisamples not in grid_encoding.RESIDUAL_NUM_POINTS):
       raise errors.FilteredNerfError(

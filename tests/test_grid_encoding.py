@@ -349,6 +349,9 @@ def test_residual_grid_model_renders_and_bad_attenuations_are_user_errors():
   gin.parse_config("NerfMLP.grid_attenuation = 'anisotropic'")
   with pytest.raises(errors.FilteredNerfError, match='NerfMLP.grid_attenuation'):
     init()
+  gin.parse_config("NerfMLP.grid_attenuation = 'isotropic'\nNerfMLP.grid_multisamples = 5")
+  with pytest.raises(errors.FilteredNerfError, match=r'NerfMLP.grid_multisamples: must be one of'):
+    init()
   gin.parse_config("NerfMLP.grid_attenuation = 'residual'\nNerfMLP.grid_multisamples = 4")
   with pytest.raises(errors.FilteredNerfError, match=r'grid_multisamples in \(6, 12\)'):
     init()
