@@ -23,7 +23,8 @@ setuptools.setup(
         'matplotlib>=3.11',
     ],
     extras_require={
-        'test': ['pytest>=9.0', 'hypothesis>=6.155', 'scikit-image>=0.26', 'mitsuba>=3.9.1'],
+        'test': ['pytest>=9.0', 'pytest-xdist>=3.9', 'hypothesis>=6.155', 'scikit-image>=0.26',
+                 'mitsuba>=3.9.1'],
         'synthetic': ['mitsuba>=3.9.1', 'scikit-image>=0.26'],
     },
 )

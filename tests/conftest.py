@@ -3,6 +3,10 @@
 import json
 import os
 
+# The suite runs in two processes (pytest.ini): where JAX sees a GPU, neither may take most of its
+# memory up front. Set before anything imports JAX.
+os.environ.setdefault('XLA_PYTHON_CLIENT_PREALLOCATE', 'false')
+
 import cv2
 import gin
 import numpy as np
