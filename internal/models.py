@@ -15,6 +15,7 @@ Shapes: R rays, S samples per ray. MLPs see flat [R*S, features] arrays: dense l
 inputs had a 2-5x slower backward pass on CPU (DESIGN.md section 8).
 """
 
+import itertools
 from typing import Callable
 
 import flax.linen as nn
@@ -141,7 +142,7 @@ class MLP(nn.Module):
     """
     # Layers are named as Flax would name them unnamed ('Dense_<k>' in order of creation), so
     # the layers that see the inputs can be `_InputDense`s with nn.Dense's parameters.
-    names = (f'Dense_{k}' for k in range(1 << 30))
+    names = (f'Dense_{k}' for k in itertools.count())
     dense = lambda width, **kw: nn.Dense(width, name=next(names), **kw)
     he_dense = lambda width: dense(width, kernel_init=nn.initializers.he_uniform())
     encoded = self._encode(means, covs)
