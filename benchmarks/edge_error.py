@@ -12,8 +12,11 @@ those whose blur footprint (a disk of the setting's blur_px across) spans a dept
 sharp render (depth varying by more than `--relative_jump` of itself, background counting as
 far) and the rest, and scores the one-evaluation render and Monte Carlo with `--mc` kernel
 samples per pixel (same model) against the ground truth in each region (PSNR of the pooled
-8-bit sRGB error over `--views` test views). Writes results/<name>.json, .md and .png (first
-view of each setting: ground truth, both renders, their errors, the edge mask).
+8-bit sRGB error over `--views` test views), and does the same per view, pooled over the
+settings (with each view's camera centre: a view whose deficit is larger than its share of edge
+pixels explains points to something else, such as how well the training cameras cover it).
+Writes results/<name>.json, .md and .png (first view of each setting: ground truth, both
+renders, their errors, the edge mask).
 """
 
 import argparse
@@ -63,7 +66,7 @@ def main() -> None:
   base_views = [split.rays(i) for i in range(num_views)]
   sharp = [models.render_image(ours_fn, v, chunk) for v in base_views]
 
-  rows, panels = [], []
+  rows, panels, stacks = [], [], []
   for setting in settings:
     blur_px = blur_quality.blur_px(setting)
     radius = int(np.ceil(blur_px / 2)) + 1
@@ -84,17 +87,35 @@ def main() -> None:
                      f'mc{args.mc}': evaluation.masked_psnr(mc, gt, mask)}
     rows.append(row)
     panels.append((setting['name'], gt[0], ours[0], mc[0], masks[0]))
+    stacks.append((gt, ours, mc, masks))
     print(json.dumps(row), flush=True)
+  per_view = view_rows(stacks, [v.origins[0, 0] for v in base_views], f'mc{args.mc}')
 
   summary = {'name': args.name, 'configs': args.gin_configs, 'bindings': args.gin_bindings,
              'step': step, 'filter': args.filter, 'mc': args.mc, 'views': num_views,
              'relative_jump': args.relative_jump, 'machine': render_command.machine_name(),
-             'settings': rows}
+             'settings': rows, 'per_view': per_view}
   stem = os.path.join(blur_quality.RESULTS, args.name)
   os.makedirs(blur_quality.RESULTS, exist_ok=True)
   cli.write_text_atomic(stem + '.json', json.dumps(summary, indent=2))
   write_table(stem + '.md', summary)
   write_figure(stem + '.png', summary, panels)
+
+
+def view_rows(stacks: list, camera_centres: list, mc_key: str) -> list[dict]:
+  """Per view, pooled over the settings: edge fraction and PSNR of ours and Monte Carlo in each
+  region. `stacks`: per setting (gt, ours, mc, masks), [V, H, W(, 3)]; camera centres [3]."""
+  gt, ours, mc, masks = (np.stack(parts, 1) for parts in zip(*stacks))  # [V, S, H, W(, 3)]
+  rows = []
+  for view, centre in enumerate(camera_centres):
+    regions = {'all': np.ones_like(masks[view]), 'edge': masks[view], 'smooth': ~masks[view]}
+    row = {'view': view, 'camera_centre': [float(c) for c in centre],
+           'edge_fraction': float(masks[view].mean())}
+    for region, mask in regions.items():
+      row[region] = {'ours': evaluation.masked_psnr(ours[view], gt[view], mask),
+                     mc_key: evaluation.masked_psnr(mc[view], gt[view], mask)}
+    rows.append(row)
+  return rows
 
 
 def write_table(path: str, summary: dict) -> None:
@@ -112,6 +133,14 @@ def write_table(path: str, summary: dict) -> None:
     cells = ' | '.join(f'{r[k]["ours"]:.2f} | {r[k][mc]:.2f}' for k in ('all', 'edge', 'smooth'))
     lines.append(f'| {r["setting"]} | {r["parameters"]} | {r["blur_px"]:.2f} | '
                  f'{r["edge_fraction"]:.0%} | {cells} |')
+  lines += ['', 'Per test view, all settings pooled (camera centre in world units):', '',
+            '| view | camera centre | edge pixels | all: ours | MC | edge: ours | MC | '
+            'smooth: ours | MC |',
+            '|---:|---|---:|---:|---:|---:|---:|---:|---:|']
+  for r in summary['per_view']:
+    cells = ' | '.join(f'{r[k]["ours"]:.2f} | {r[k][mc]:.2f}' for k in ('all', 'edge', 'smooth'))
+    centre = ', '.join(f'{c:.2f}' for c in r['camera_centre'])
+    lines.append(f'| {r["view"]} | ({centre}) | {r["edge_fraction"]:.0%} | {cells} |')
   cli.write_text_atomic(path, '\n'.join(lines) + '\n')
   print('\n'.join(lines))
 

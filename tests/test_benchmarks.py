@@ -12,6 +12,7 @@ sys.path.insert(0, os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(
                                 'benchmarks'))
 import blur_quality  # noqa: E402
 import cost_of_features  # noqa: E402
+import edge_error  # noqa: E402
 import time_vs_error  # noqa: E402
 
 
@@ -64,6 +65,31 @@ def test_same_views_table_only_when_monte_carlo_scored_fewer_views():
   assert lines[-2:] == ['| s0 | 1 | 16 | 33.00 | 30.00 | 32.00 |',
                         '| s1 | 1 | 16 | 33.00 | 30.00 | 32.00 |']
   assert blur_quality.mean_of_first(_setting('s0', 1)['ours'], 1) == 30.0
+
+
+def test_edge_error_scores_each_view_over_all_settings_and_its_own_pixels():
+  import numpy as np
+  from internal import evaluation
+  rng = np.random.default_rng(3)
+  num_settings, num_views = 3, 2
+  gt = [rng.uniform(0.2, 0.8, (num_views, 6, 5, 3)) for _ in range(num_settings)]
+  # Errors grow with the setting and the view, so pooling the wrong axis changes every score.
+  noise = lambda scale: [g + scale * (1 + s) * np.arange(1, num_views + 1)[:, None, None, None]
+                         * rng.normal(size=g.shape) for s, g in enumerate(gt)]
+  ours, mc = noise(0.01), noise(0.02)
+  masks = [rng.uniform(size=(num_views, 6, 5)) < 0.3 for _ in range(num_settings)]
+  rows = edge_error.view_rows(list(zip(gt, ours, mc, masks)), [np.arange(3.0)] * num_views, 'mc16')
+  assert [r['view'] for r in rows] == [0, 1]
+  for view, row in enumerate(rows):
+    pick = lambda images: np.stack([x[view] for x in images])
+    edges = pick(masks)
+    assert row['edge_fraction'] == pytest.approx(edges.mean())
+    for region, mask in (('all', np.ones_like(edges)), ('edge', edges), ('smooth', ~edges)):
+      assert row[region]['ours'] == pytest.approx(
+          evaluation.masked_psnr(pick(ours), pick(gt), mask))
+      assert row[region]['mc16'] == pytest.approx(
+          evaluation.masked_psnr(pick(mc), pick(gt), mask))
+  assert rows[1]['all']['ours'] < rows[0]['all']['ours']
 
 
 RESULTS = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), 'benchmarks',
