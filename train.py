@@ -14,6 +14,7 @@ import jax
 import numpy as np
 import tqdm
 
+from internal import camera_utils
 from internal import checkpoints
 from internal import cli
 from internal import configs
@@ -47,7 +48,10 @@ def main(argv: list[str]) -> None:
   cli.write_text_atomic(os.path.join(config.checkpoint_dir, 'config.gin'),
                         gin.config_str())
 
-  batcher = train_utils.RayBatcher(train_split, config.batch_size, config.seed, mesh)
+  view_weights = (camera_utils.view_balance_weights(train_split.camtoworlds)
+                  if config.view_sampling == 'balanced' else None)
+  batcher = train_utils.RayBatcher(train_split, config.batch_size, config.seed, mesh,
+                                   view_weights)
   train_step = train_utils.make_train_step(model, config, mesh)
   progress = tqdm.tqdm(total=config.max_steps, initial=start_step, desc='train',
                        dynamic_ncols=True, disable=None)

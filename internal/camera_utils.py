@@ -229,6 +229,30 @@ def focus_point(camtoworlds: Array) -> np.ndarray:
   return np.linalg.solve(lhs, rhs)
 
 
+def view_balance_weights(camtoworlds: Array) -> np.ndarray:
+  """Probabilities [N] of drawing each of N cameras [N, 3, 4] so that sparsely placed viewpoints
+  get as many training rays as crowded ones.
+
+  Each camera's weight is inversely proportional to the Gaussian kernel density, at its optical
+  axis, of all cameras' axes (unit vectors, the angle between two axes as the distance), with a
+  bandwidth twice the median angle from a camera to its nearest neighbour: scale-free, and the
+  same for every camera of an evenly spread rig (whose weights are then equal). On a sphere of
+  cameras placed uniformly in elevation (the bundled scene), the low cameras, spread over a
+  wider ring, get about twice the weight of those near the top. One camera: weight 1.
+  """
+  axes = -np.asarray(camtoworlds, np.float64)[:, :3, 2]
+  axes /= np.linalg.norm(axes, axis=-1, keepdims=True)
+  if len(axes) == 1:
+    return np.ones(1)
+  angles = np.arccos(np.clip(axes @ axes.T, -1.0, 1.0))
+  nearest = np.sort(angles, axis=1)[:, 1]
+  # Duplicate cameras have a nearest angle of 0; a floor keeps the bandwidth positive.
+  bandwidth = max(2 * float(np.median(nearest)), 1e-6)
+  density = np.exp(-0.5 * (angles / bandwidth) ** 2).sum(axis=1)
+  weights = 1 / density
+  return weights / weights.sum()
+
+
 def _perpendicular(a: np.ndarray) -> np.ndarray:
   """Some unit vector [3] perpendicular to a [3]."""
   perpendicular = np.cross(a, np.eye(3)[np.argmin(np.abs(a))])

@@ -31,6 +31,9 @@ class Config:
     normalize_poses: recentre and scale the cameras into the unit cube (None: the format's
       default, on for COLMAP, off for Blender).
     batch_size: rays per training step, over all devices.
+    view_sampling: how training rays are drawn: 'uniform' (every training pixel equally likely)
+      or 'balanced' (a view by `camera_utils.view_balance_weights`, then a pixel of it: sparsely
+      placed viewpoints get as many rays as crowded ones).
     max_steps: length of training (and of the learning-rate schedule).
     lr_init, lr_final, lr_warmup_steps: log-linear decay from lr_init to lr_final, after a
       linear warm-up from 0.
@@ -63,6 +66,7 @@ class Config:
   far: float | None = None
   normalize_poses: bool | None = None
   batch_size: int = 4096
+  view_sampling: str = 'uniform'
   max_steps: int = 25000
   lr_init: float = 2e-3
   lr_final: float = 2e-5
@@ -130,6 +134,8 @@ def _validate(config: Config) -> None:
     fail('grid_lr_multiplier', f'must be positive, got {config.grid_lr_multiplier}')
   if config.data_loss not in ('mse', 'filtered_mle'):
     fail('data_loss', f'{config.data_loss!r} is not "mse" or "filtered_mle"')
+  if config.view_sampling not in ('uniform', 'balanced'):
+    fail('view_sampling', f'{config.view_sampling!r} is not "uniform" or "balanced"')
   if config.data_loss_space not in ('srgb', 'linear'):
     fail('data_loss_space', f'{config.data_loss_space!r} is not "srgb" or "linear"')
   if not 0 <= config.all_sharp_fraction < 1:

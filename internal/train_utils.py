@@ -6,6 +6,7 @@ all-reduce. Multi-host runs use the same code after `jax.distributed.initialize(
 """
 
 import functools
+import itertools
 from typing import Any, Callable
 
 import flax
@@ -101,13 +102,16 @@ def create_train_state(model: models.Model, config: configs.Config, mesh: Mesh) 
 
 
 class RayBatcher:
-  """Uniformly random training rays, drawn on the host from all training pixels.
+  """Random training rays, drawn on the host from the training pixels.
 
+  `view_weights` None: uniformly over all pixels. Otherwise [N] probabilities of the N views
+  (`camera_utils.view_balance_weights`): a view is drawn by them, then a pixel of it uniformly.
   The batch for a step depends only on (seed, step), so a resumed run sees the same batches as
   an uninterrupted one.
   """
 
-  def __init__(self, split: datasets.SceneSplit, batch_size: int, seed: int, mesh: Mesh):
+  def __init__(self, split: datasets.SceneSplit, batch_size: int, seed: int, mesh: Mesh,
+               view_weights: np.ndarray | None = None):
     if batch_size % mesh.size:
       raise errors.FilteredNerfError(
           f'Config.batch_size: {batch_size} is not divisible by the {mesh.size} devices')
@@ -119,10 +123,20 @@ class RayBatcher:
     self._rgb = split.images.reshape(num_pixels, 3)
     self._batch_size, self._seed = batch_size, seed
     self._sharding = NamedSharding(mesh, PartitionSpec('data'))
+    self._pixels_per_view = split.height * split.width
+    self._view_weights = None if view_weights is None else np.asarray(view_weights, np.float64)
+    if self._view_weights is not None and self._view_weights.shape != (len(split.names),):
+      raise ValueError(f'view_weights: shape {self._view_weights.shape}, want '
+                       f'({len(split.names)},), one per view')
 
   def __call__(self, step: int) -> Batch:
     rng = np.random.default_rng([self._seed, step])
-    idx = rng.integers(0, self._rgb.shape[0], self._batch_size)
+    if self._view_weights is None:
+      idx = rng.integers(0, self._rgb.shape[0], self._batch_size)
+    else:
+      views = rng.choice(len(self._view_weights), self._batch_size, p=self._view_weights)
+      idx = views * self._pixels_per_view + rng.integers(0, self._pixels_per_view,
+                                                         self._batch_size)
     batch = Batch(rays=jax.tree_util.tree_map(lambda x: x[idx], self._rays), rgb=self._rgb[idx])
     return jax.device_put(batch, self._sharding)
 
@@ -295,7 +309,7 @@ def make_monte_carlo_render_fn(
     out = model.apply({'params': params}, None, rays, 1.0)[-1]
     return {k: out[k] for k in ('rgb', 'depth', 'acc')}
 
-  calls = iter(range(1 << 62))  # A fresh key per chunk, so chunks do not share lens samples.
+  calls = itertools.count()  # A fresh key per chunk, so chunks do not share lens samples.
 
   def render_fn(rays):
     key = jax.random.fold_in(jax.random.PRNGKey(seed), next(calls))

@@ -198,3 +198,45 @@ def test_orbit_path_circles_the_centre_looking_at_it():
   radii = np.linalg.norm(offsets[:, :2], axis=-1)
   np.testing.assert_allclose(
       radii, np.linalg.norm(poses[:, :2, 3] - centre[:2], axis=-1).mean(), atol=1e-6)
+
+
+def _cameras_at(elevations, azimuths, radius=4.0):
+  positions = radius * np.stack([np.cos(elevations) * np.cos(azimuths),
+                                 np.cos(elevations) * np.sin(azimuths), np.sin(elevations)], -1)
+  return np.stack([camera_utils.look_at(p, np.zeros(3), [0, 0, 1]) for p in positions])
+
+
+def test_view_balance_weights_are_equal_for_an_even_ring_and_favour_sparse_cameras():
+  ring = _cameras_at(np.full(12, 0.3), np.linspace(0, 2 * np.pi, 12, endpoint=False))
+  np.testing.assert_allclose(camera_utils.view_balance_weights(ring), np.full(12, 1 / 12),
+                             rtol=1e-9)
+  # 20 cameras crowded into a 20-degree arc, 4 spread over the rest of the ring.
+  crowded = np.radians(np.linspace(0, 20, 20))
+  sparse = np.radians([100.0, 170.0, 240.0, 310.0])
+  weights = camera_utils.view_balance_weights(
+      _cameras_at(np.full(24, 0.3), np.concatenate([crowded, sparse])))
+  assert weights.sum() == pytest.approx(1.0)
+  assert weights[20:].min() > 2.5 * weights[:20].max()
+  # Uniform in elevation (the bundled scene's sphere): the wide low rings weigh more.
+  rng = np.random.default_rng(0)
+  elevations = rng.uniform(np.radians(15), np.radians(70), 400)
+  weights = camera_utils.view_balance_weights(
+      _cameras_at(elevations, rng.uniform(0, 2 * np.pi, 400)))
+  low, high = elevations < np.radians(25), elevations > np.radians(60)
+  assert weights[low].mean() > 1.5 * weights[high].mean()
+  assert camera_utils.view_balance_weights(ring[:1]) == pytest.approx([1.0])
+  duplicated = camera_utils.view_balance_weights(np.concatenate([ring, ring[:1]]))
+  assert np.all(np.isfinite(duplicated)) and duplicated[0] < duplicated[1]
+
+
+def test_view_balance_weights_are_the_inverse_kernel_density_of_the_axes():
+  rng = np.random.default_rng(5)
+  cameras = _cameras_at(rng.uniform(0.1, 1.2, 30), rng.uniform(0, 2 * np.pi, 30))
+  axes = -cameras[:, :3, 2]
+  angle = lambda a, b: np.arccos(np.clip(np.dot(a, b), -1, 1))
+  angles = np.array([[angle(a, b) for b in axes] for a in axes])
+  bandwidth = 2 * np.median([sorted(row)[1] for row in angles])
+  density = np.array([sum(np.exp(-0.5 * (angles[i, j] / bandwidth) ** 2) for j in range(30))
+                      for i in range(30)])
+  want = (1 / density) / (1 / density).sum()
+  np.testing.assert_allclose(camera_utils.view_balance_weights(cameras), want, rtol=1e-6)

@@ -18,6 +18,7 @@ import numpy as np
 import pytest
 
 import train
+from internal import camera_utils
 from internal import checkpoints
 from internal import configs
 from internal import datasets
@@ -177,6 +178,35 @@ def test_a_non_finite_step_is_skipped_and_counted(blender_scene):
     np.testing.assert_array_equal(a, np.asarray(b))
   state, stats = step(state, batch)
   assert bool(stats['finite']) and int(state.skipped_steps) == 1
+
+
+def test_ray_batcher_draws_views_by_their_weights_and_pixels_with_their_colours(blender_scene):
+  split = datasets.load_split(blender_scene, 'train')
+  mesh = train_utils.make_mesh()
+  centres = split.camtoworlds[:, :3, 3]
+  weights = np.array([0.6, 0.2, 0.1, 0.05, 0.05])
+  batcher = train_utils.RayBatcher(split, 4096, 7, mesh, weights)
+  counts = np.zeros(len(weights))
+  for step in range(5):
+    batch = jax.device_get(batcher(step))
+    # Each ray's view, from its origin; its colour is that view's pixel along the ray.
+    views = np.argmin(np.linalg.norm(batch.rays.origins[:, None] - centres[None], axis=-1), 1)
+    counts += np.bincount(views, minlength=len(weights))
+    for view in range(len(weights)):
+      ours = views == view
+      x, y = np.floor(camera_utils.project_points(
+          batch.rays.origins[ours] + batch.rays.directions[ours], split.camtoworlds[view],
+          *split.intrinsics[view])).astype(int).T
+      np.testing.assert_array_equal(batch.rgb[ours], split.images[view, y, x])
+  np.testing.assert_allclose(counts / counts.sum(), weights, atol=0.01)
+  again = jax.device_get(train_utils.RayBatcher(split, 4096, 7, mesh, weights)(3))
+  np.testing.assert_array_equal(again.rgb, jax.device_get(batcher(3)).rgb)
+  # Without weights: every pixel of every view equally likely, the draw of earlier versions.
+  uniform = jax.device_get(train_utils.RayBatcher(split, 64, 7, mesh)(3))
+  index = np.random.default_rng([7, 3]).integers(0, split.images[..., 0].size, 64)
+  np.testing.assert_array_equal(uniform.rgb, split.images.reshape(-1, 3)[index])
+  with pytest.raises(ValueError, match='one per view'):
+    train_utils.RayBatcher(split, 64, 7, mesh, weights[:3])
 
 
 @pytest.mark.slow
