@@ -50,6 +50,10 @@ class Config:
       without it: 0.5 x 0.29, 14% of rays fully sharp); this raises that share and leaves the
       mix of the other rays as the priors draw it. 0 traces nothing.
     interlevel_loss_mult, distortion_loss_mult: weights of the proposal and distortion losses.
+    distortion_loss_rays: 'all' or 'sharp': the rays the distortion loss applies to. It pulls a
+      ray's weights together in depth, and a blurred ray past an out-of-focus occluder rightly
+      has them apart (the occluder's share in front, what is behind it after); 'sharp' leaves
+      blurred rays out of it (they count as zero in the mean).
     seed: seeds parameter init, ray batches and jitter (the same seed repeats a run exactly).
     print_every: steps between metrics lines (progress bar, metrics.jsonl).
     checkpoint_every: steps between checkpoints (one is also written at the end).
@@ -81,6 +85,7 @@ class Config:
   all_sharp_fraction: float = 0.0
   interlevel_loss_mult: float = 1.0
   distortion_loss_mult: float = 0.01
+  distortion_loss_rays: str = 'all'
   seed: int = 0
   print_every: int = 100
   checkpoint_every: int = 5000
@@ -134,6 +139,8 @@ def _validate(config: Config) -> None:
     fail('grid_lr_multiplier', f'must be positive, got {config.grid_lr_multiplier}')
   if config.data_loss not in ('mse', 'filtered_mle'):
     fail('data_loss', f'{config.data_loss!r} is not "mse" or "filtered_mle"')
+  if config.distortion_loss_rays not in ('all', 'sharp'):
+    fail('distortion_loss_rays', f'{config.distortion_loss_rays!r} is not "all" or "sharp"')
   if config.view_sampling not in ('uniform', 'balanced'):
     fail('view_sampling', f'{config.view_sampling!r} is not "uniform" or "balanced"')
   if config.data_loss_space not in ('srgb', 'linear'):

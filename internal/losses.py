@@ -58,6 +58,9 @@ def interlevel_loss(renderings: list[dict[str, jax.Array]]) -> jax.Array:
   return sum(losses, jnp.zeros(()))
 
 
-def distortion_loss(renderings: list[dict[str, jax.Array]]) -> jax.Array:
-  """Mip-NeRF 360's distortion loss on the NeRF level, in normalised distance s."""
-  return jnp.mean(stepfun.lossfun_distortion(renderings[-1]['sdist'], renderings[-1]['weights']))
+def distortion_loss(renderings: list[dict[str, jax.Array]],
+                    ray_mask: jax.Array | None = None) -> jax.Array:
+  """Mip-NeRF 360's distortion loss on the NeRF level, in normalised distance s: the mean over
+  rays, where a ray outside `ray_mask` ([R] bool, None: every ray) counts as zero."""
+  per_ray = stepfun.lossfun_distortion(renderings[-1]['sdist'], renderings[-1]['weights'])
+  return jnp.mean(per_ray if ray_mask is None else jnp.where(ray_mask, per_ray, 0.0))

@@ -170,6 +170,19 @@ def apply_filter_kernels(model: models.Model, rng: jax.Array, rays: camera_utils
   return filters_lib.perturb_in_order(tuple(blurring), key_perturb, rays)
 
 
+def sharp_rays(model: models.Model, rays: camera_utils.Rays) -> jax.Array | None:
+  """[R] bool: the rays at which every filter of the model is at its identity (no blur); None
+  when all are (no filter carries parameters: every ray is sharp)."""
+  sharp = None
+  for f in model.filters:
+    params = getattr(rays, f.field)
+    if params is None:
+      continue
+    at_identity = jnp.all(params == getattr(f.identity_params(rays), f.field), axis=-1)
+    sharp = at_identity if sharp is None else sharp & at_identity
+  return sharp
+
+
 def data_loss(config: configs.Config, rendered: jax.Array, target: jax.Array) -> jax.Array:
   if config.data_loss == 'filtered_mle':
     return losses.filtered_mle_loss(rendered, target)
@@ -184,7 +197,8 @@ def compute_loss(params, model: models.Model, config: configs.Config, batch: Bat
   renderings = model.apply({'params': params}, key_render, rays, train_frac)
   data = data_loss(config, renderings[-1]['rgb'], batch.rgb)
   interlevel = losses.interlevel_loss(renderings)
-  distortion = losses.distortion_loss(renderings)
+  distortion = losses.distortion_loss(
+      renderings, sharp_rays(model, rays) if config.distortion_loss_rays == 'sharp' else None)
   loss = (data + config.interlevel_loss_mult * interlevel
           + config.distortion_loss_mult * distortion)
   srgb_mse = jnp.mean((image.linear_to_srgb(jnp.clip(renderings[-1]['rgb'], 0, 1))

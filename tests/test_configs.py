@@ -42,5 +42,7 @@ def test_bad_line_in_a_config_file_names_the_file(tmp_path):
 def test_nonsense_values_are_rejected():
   with pytest.raises(errors.FilteredNerfError, match='Config.batch_size'):
     configs.load_config(['configs/cpu.gin'], ['Config.batch_size = 0'])
+  with pytest.raises(errors.FilteredNerfError, match='Config.distortion_loss_rays'):
+    configs.load_config(['configs/cpu.gin'], ["Config.distortion_loss_rays = 'blurred'"])
   with pytest.raises(errors.FilteredNerfError, match='Config.view_sampling'):
     configs.load_config(['configs/cpu.gin'], ["Config.view_sampling = 'even'"])

@@ -524,6 +524,28 @@ def test_a_filter_whose_prior_is_always_sharp_is_traced_as_its_identity(lens, mo
   assert np.asarray(only_motion.motion).any()
 
 
+def test_sharp_rays_are_those_with_every_filter_at_its_identity(lens, motion):
+  rays = _rays(4000)
+  model = models.Model(filters=(motion, lens))
+  kernels = train_utils.apply_filter_kernels(model, jax.random.PRNGKey(5), rays)
+  lens_sharp = np.asarray(kernels.lens[:, 1]) == 0
+  motion_sharp = ~np.asarray(kernels.motion).any(axis=-1)
+  sharp = np.asarray(train_utils.sharp_rays(model, kernels))
+  np.testing.assert_array_equal(sharp, lens_sharp & motion_sharp)
+  # The lens's own sharp draw; the motion prior also leaves both parts out with probability
+  # 1/9 (filters.MotionFilter); the two draws are independent.
+  assert np.mean(lens_sharp) == pytest.approx(lens.sharp_fraction, abs=0.03)
+  assert np.mean(motion_sharp) == pytest.approx(
+      motion.sharp_fraction + (1 - motion.sharp_fraction) / 9, abs=0.03)
+  assert np.mean(sharp) == pytest.approx(np.mean(lens_sharp) * np.mean(motion_sharp), abs=0.02)
+  assert train_utils.sharp_rays(models.Model(), rays) is None
+  only_motion = model.clone(filters=(motion, dataclasses.replace(lens, sharp_fraction=1.0)))
+  np.testing.assert_array_equal(
+      np.asarray(train_utils.sharp_rays(
+          only_motion, train_utils.apply_filter_kernels(only_motion, jax.random.PRNGKey(5), rays))),
+      motion_sharp)
+
+
 def test_identity_features_are_the_features_of_every_identity_ray(lens, motion):
   rng = np.random.default_rng(4)
   rays = _rays(16).replace(far=rng.uniform(2.5, 60.0, (16, 1)).astype(np.float32))

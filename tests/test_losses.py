@@ -224,3 +224,17 @@ def test_filtered_loss_optimum_is_the_gaussian_blur_of_a_photograph():
     psnr_other = image.psnr(image.quantize_srgb(pred),
                             image.quantize_srgb(normalised_gaussian_blur(gt, sigma)))
     assert psnr_other < psnr_blurred - 3.0, (sigma, psnr_other, psnr_blurred)
+
+
+def test_distortion_loss_counts_rays_outside_the_mask_as_zero():
+  from internal import stepfun
+  rng = np.random.default_rng(2)
+  sdist = np.sort(rng.uniform(0, 1, (6, 9)), axis=-1).astype(np.float32)
+  weights = rng.uniform(0, 0.2, (6, 8)).astype(np.float32)
+  renderings = [{'sdist': sdist, 'weights': weights}]
+  per_ray = np.asarray(stepfun.lossfun_distortion(sdist, weights))
+  assert np.all(per_ray > 0)
+  mask = np.array([True, False, True, True, False, False])
+  assert float(losses.distortion_loss(renderings)) == pytest.approx(per_ray.mean(), rel=1e-6)
+  assert float(losses.distortion_loss(renderings, mask)) == pytest.approx(
+      per_ray[mask].sum() / 6, rel=1e-6)
