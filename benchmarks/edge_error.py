@@ -13,8 +13,7 @@ sharp render (depth varying by more than `--relative_jump` of itself, background
 far) and the rest, and scores the one-evaluation render and Monte Carlo with `--mc` kernel
 samples per pixel (same model) against the ground truth in each region (PSNR of the pooled
 8-bit sRGB error over `--views` test views), and does the same per view, pooled over the
-settings (with each view's camera centre: a view whose deficit is larger than its share of edge
-pixels explains points to something else, such as how well the training cameras cover it).
+settings (with each view's camera centre).
 Writes results/<name>.json, .md and .png (first view of each setting: ground truth, both
 renders, their errors, the edge mask).
 """
@@ -78,13 +77,9 @@ def main() -> None:
     views = [blur_quality.with_setting(v, setting, split) for v in base_views]
     ours = np.stack([models.render_image(ours_fn, v, chunk)['rgb'] for v in views])
     mc = np.stack([models.render_image(mc_fn, v, chunk)['rgb'] for v in views])
-    regions = {'all': np.ones_like(masks), 'edge': masks, 'smooth': ~masks}
     row = {'setting': setting['name'], 'parameters': blur_quality.parameters(setting),
            'blur_px': blur_px, 'footprint_radius_px': radius,
-           'edge_fraction': float(masks.mean())}
-    for region, mask in regions.items():
-      row[region] = {'ours': evaluation.masked_psnr(ours, gt, mask),
-                     f'mc{args.mc}': evaluation.masked_psnr(mc, gt, mask)}
+           **region_scores(gt, ours, mc, masks, f'mc{args.mc}')}
     rows.append(row)
     panels.append((setting['name'], gt[0], ours[0], mc[0], masks[0]))
     stacks.append((gt, ours, mc, masks))
@@ -102,20 +97,32 @@ def main() -> None:
   write_figure(stem + '.png', summary, panels)
 
 
+REGIONS = ('all', 'edge', 'smooth')
+
+
+def region_scores(gt: np.ndarray, ours: np.ndarray, mc: np.ndarray, masks: np.ndarray,
+                  mc_key: str) -> dict:
+  """Edge fraction and, per region (all pixels, edge pixels `masks`, the rest), the pooled PSNR
+  of ours and of Monte Carlo (under `mc_key`); images [..., H, W, 3], masks [..., H, W]."""
+  regions = {'all': np.ones_like(masks), 'edge': masks, 'smooth': ~masks}
+  scores = {'edge_fraction': float(masks.mean())}
+  for region in REGIONS:
+    scores[region] = {'ours': evaluation.masked_psnr(ours, gt, regions[region]),
+                      mc_key: evaluation.masked_psnr(mc, gt, regions[region])}
+  return scores
+
+
 def view_rows(stacks: list, camera_centres: list, mc_key: str) -> list[dict]:
-  """Per view, pooled over the settings: edge fraction and PSNR of ours and Monte Carlo in each
-  region. `stacks`: per setting (gt, ours, mc, masks), [V, H, W(, 3)]; camera centres [3]."""
+  """`region_scores` per view, pooled over the settings. `stacks`: per setting (gt, ours, mc,
+  masks), [V, H, W(, 3)]; camera centres [3] per view."""
   gt, ours, mc, masks = (np.stack(parts, 1) for parts in zip(*stacks))  # [V, S, H, W(, 3)]
-  rows = []
-  for view, centre in enumerate(camera_centres):
-    regions = {'all': np.ones_like(masks[view]), 'edge': masks[view], 'smooth': ~masks[view]}
-    row = {'view': view, 'camera_centre': [float(c) for c in centre],
-           'edge_fraction': float(masks[view].mean())}
-    for region, mask in regions.items():
-      row[region] = {'ours': evaluation.masked_psnr(ours[view], gt[view], mask),
-                     mc_key: evaluation.masked_psnr(mc[view], gt[view], mask)}
-    rows.append(row)
-  return rows
+  return [{'view': view, 'camera_centre': [float(c) for c in centre],
+           **region_scores(gt[view], ours[view], mc[view], masks[view], mc_key)}
+          for view, centre in enumerate(camera_centres)]
+
+
+def _score_cells(row: dict, mc_key: str) -> str:
+  return ' | '.join(f'{row[k]["ours"]:.2f} | {row[k][mc_key]:.2f}' for k in REGIONS)
 
 
 def write_table(path: str, summary: dict) -> None:
@@ -130,17 +137,16 @@ def write_table(path: str, summary: dict) -> None:
            'edge: ours | MC | smooth: ours | MC |',
            '|---|---|---:|---:|---:|---:|---:|---:|---:|---:|']
   for r in summary['settings']:
-    cells = ' | '.join(f'{r[k]["ours"]:.2f} | {r[k][mc]:.2f}' for k in ('all', 'edge', 'smooth'))
     lines.append(f'| {r["setting"]} | {r["parameters"]} | {r["blur_px"]:.2f} | '
-                 f'{r["edge_fraction"]:.0%} | {cells} |')
+                 f'{r["edge_fraction"]:.0%} | {_score_cells(r, mc)} |')
   lines += ['', 'Per test view, all settings pooled (camera centre in world units):', '',
             '| view | camera centre | edge pixels | all: ours | MC | edge: ours | MC | '
             'smooth: ours | MC |',
             '|---:|---|---:|---:|---:|---:|---:|---:|---:|']
   for r in summary['per_view']:
-    cells = ' | '.join(f'{r[k]["ours"]:.2f} | {r[k][mc]:.2f}' for k in ('all', 'edge', 'smooth'))
     centre = ', '.join(f'{c:.2f}' for c in r['camera_centre'])
-    lines.append(f'| {r["view"]} | ({centre}) | {r["edge_fraction"]:.0%} | {cells} |')
+    lines.append(f'| {r["view"]} | ({centre}) | {r["edge_fraction"]:.0%} | '
+                 f'{_score_cells(r, mc)} |')
   cli.write_text_atomic(path, '\n'.join(lines) + '\n')
   print('\n'.join(lines))
 

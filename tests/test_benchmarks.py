@@ -98,7 +98,8 @@ RESULTS = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__)
 
 @pytest.mark.parametrize('module, name', [(blur_quality, 'dof_grid_parts_quality'),
                                           (blur_quality, 'motion_grid_parts_quality'),
-                                          (time_vs_error, 'time_vs_error_grid')])
+                                          (time_vs_error, 'time_vs_error_grid'),
+                                          (edge_error, 'motion_grid_views_edges')])
 def test_tables_are_what_their_json_says(module, name, tmp_path):
   """Each committed table (parts columns included: the aperture's for depth of field, the
   exposure's for motion) is what the table writer makes of the committed JSON beside it."""
