@@ -231,14 +231,16 @@ def focus_point(camtoworlds: Array) -> np.ndarray:
 
 def view_balance_weights(camtoworlds: Array) -> np.ndarray:
   """Probabilities [N] of drawing each of N cameras [N, 3, 4] so that sparsely placed viewpoints
-  get as many training rays as crowded ones.
+  get more training rays than crowded ones.
 
   Each camera's weight is inversely proportional to the Gaussian kernel density, at its optical
   axis, of all cameras' axes (unit vectors, the angle between two axes as the distance), with a
   bandwidth twice the median angle from a camera to its nearest neighbour: scale-free, and the
-  same for every camera of an evenly spread rig (whose weights are then equal). On a sphere of
-  cameras placed uniformly in elevation (the bundled scene), the low cameras, spread over a
-  wider ring, get about twice the weight of those near the top. One camera: weight 1.
+  same for every camera of an evenly spread rig (whose weights are then equal). The bandwidth
+  follows the crowded cameras, so a dense cluster is evened out only at that scale (20 cameras
+  in a 20-degree arc weigh under 1/2.5 of 4 spread over the rest of the ring, not 1/5). On the
+  bundled scene (cameras uniform in elevation) the lowest 15% of the cameras get 27% of the
+  weight. One camera: weight 1.
   """
   axes = -np.asarray(camtoworlds, np.float64)[:, :3, 2]
   axes /= np.linalg.norm(axes, axis=-1, keepdims=True)

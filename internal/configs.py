@@ -33,7 +33,7 @@ class Config:
     batch_size: rays per training step, over all devices.
     view_sampling: how training rays are drawn: 'uniform' (every training pixel equally likely)
       or 'balanced' (a view by `camera_utils.view_balance_weights`, then a pixel of it: sparsely
-      placed viewpoints get as many rays as crowded ones).
+      placed viewpoints get more rays than crowded ones).
     max_steps: length of training (and of the learning-rate schedule).
     lr_init, lr_final, lr_warmup_steps: log-linear decay from lr_init to lr_final, after a
       linear warm-up from 0.
