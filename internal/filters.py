@@ -163,7 +163,9 @@ class MotionFilter(_SceneBoundFilter):
   Attributes:
     rotation_scale: the prior's largest |omega|, radians per exposure.
     translation_scale: the prior's largest |v|, dataset units per exposure.
-    sharp_fraction: fraction of training rays without motion (the identity filter).
+    sharp_fraction: fraction of training rays set to the identity filter (no motion). The
+      prior's own draws lack both motions with probability 1/9 (below), so the share of
+      rays without motion is sharp_fraction + (1 - sharp_fraction) / 9 (0.29 for 0.2).
     world_scale (from the base class) converts translations to scene units.
 
   The prior: rotation and translation are drawn independently, each absent with probability
