@@ -38,6 +38,7 @@ from internal import models
 from internal import train_utils
 
 ERROR_GAIN = 4.0  # Error images show |render - ground truth| in sRGB times this.
+REGIONS = ('all', 'edge', 'smooth')  # Scored regions, in table order.
 
 
 def main() -> None:
@@ -97,18 +98,15 @@ def main() -> None:
   write_figure(stem + '.png', summary, panels)
 
 
-REGIONS = ('all', 'edge', 'smooth')
-
-
 def region_scores(gt: np.ndarray, ours: np.ndarray, mc: np.ndarray, masks: np.ndarray,
                   mc_key: str) -> dict:
   """Edge fraction and, per region (all pixels, edge pixels `masks`, the rest), the pooled PSNR
   of ours and of Monte Carlo (under `mc_key`); images [..., H, W, 3], masks [..., H, W]."""
-  regions = {'all': np.ones_like(masks), 'edge': masks, 'smooth': ~masks}
+  regions = dict(zip(REGIONS, (np.ones_like(masks), masks, ~masks)))
   scores = {'edge_fraction': float(masks.mean())}
-  for region in REGIONS:
-    scores[region] = {'ours': evaluation.masked_psnr(ours, gt, regions[region]),
-                      mc_key: evaluation.masked_psnr(mc, gt, regions[region])}
+  for region, mask in regions.items():
+    scores[region] = {'ours': evaluation.masked_psnr(ours, gt, mask),
+                      mc_key: evaluation.masked_psnr(mc, gt, mask)}
   return scores
 
 

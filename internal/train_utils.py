@@ -174,6 +174,8 @@ def sharp_rays(model: models.Model, rays: camera_utils.Rays) -> jax.Array | None
   """[R] bool: the rays at which every filter of the model is at its identity (no blur); None
   when all are (no filter carries parameters: every ray is sharp)."""
   sharp = None
+  # identity_params keeps what does not blur (the lens's focus depth) and zeroes what does, so
+  # a ray is sharp exactly where its parameters equal their own identity.
   for f in model.filters:
     params = getattr(rays, f.field)
     if params is None:

@@ -17,6 +17,7 @@ import skimage.data
 from internal import coord
 from internal import image
 from internal import losses
+from internal import stepfun
 
 
 def random_target(seed: int, rays: int = 256, black_fraction: float = 0.0) -> np.ndarray:
@@ -227,7 +228,6 @@ def test_filtered_loss_optimum_is_the_gaussian_blur_of_a_photograph():
 
 
 def test_distortion_loss_counts_rays_outside_the_mask_as_zero():
-  from internal import stepfun
   rng = np.random.default_rng(2)
   sdist = np.sort(rng.uniform(0, 1, (6, 9)), axis=-1).astype(np.float32)
   weights = rng.uniform(0, 0.2, (6, 8)).astype(np.float32)
