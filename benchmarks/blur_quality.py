@@ -10,8 +10,9 @@ averages), renders the test views (a) once per pixel with the filter's parameter
 and (b) by Monte Carlo with N kernel samples (lens rays or poses along the exposure) per pixel
 through the same model's sharp mode, and scores both against the ground truth (PSNR, SSIM on
 8-bit sRGB). The one-evaluation / sharp time ratio is timed on the first test view, the two
-renders alternating (evaluation.interleaved_time_ratio). With --parts K,.. also (c) the kernel split into K parts, each rendered in
-one evaluation: motion (and both): the exposure in K equal parts
+renders alternating for --ratio_rounds rounds (evaluation.interleaved_time_ratio; `--mc ''`
+times it without Monte Carlo). With --parts K,.. also (c) the kernel split into K parts, each
+rendered in one evaluation: motion (and both): the exposure in K equal parts
 (train_utils.make_exposure_parts_render_fn); lens: the Gaussian aperture as a mixture of K = 4 or
 9 narrower ones (train_utils.make_aperture_parts_render_fn). Writes
 results/<name>.json, .md and .png (PSNR against seconds per image), and <name>_views.png: each
@@ -56,13 +57,16 @@ def main() -> None:
   parser.add_argument('--name', required=True)
   parser.add_argument('--filter', choices=['lens', 'motion', 'both'], default='lens',
                       help='both: lens and motion together (a model with both filters)')
-  parser.add_argument('--mc', default='1,4,16,64,256', help='Monte Carlo rays per pixel')
+  parser.add_argument('--mc', default='1,4,16,64,256',
+                      help="Monte Carlo rays per pixel ('': none, e.g. to time the ratio only)")
   parser.add_argument('--parts', default='',
                       help='also render with the kernel split into K parts, each in one '
                       'evaluation (K evaluations per pixel): motion, the exposure (e.g. 2,4); '
                       'lens, the Gaussian aperture (4,9)')
   parser.add_argument('--mc_large_views', type=int, default=2,
                       help='views scored for N >= 64 (all views for smaller N)')
+  parser.add_argument('--ratio_rounds', type=int, default=evaluation.RATIO_ROUNDS,
+                      help='alternating rounds of the one-evaluation / sharp time ratio')
   args = parser.parse_args()
   parts = cli.parse_part_counts(parser, '--parts', args.parts,
                                 'aperture' if args.filter == 'lens' else 'exposure')
@@ -84,7 +88,7 @@ def main() -> None:
   # Built once: each make_*_fn jit-compiles its own function.
   parts_fns = {k: make_parts_fn(model, params, k) for k in parts}
   mc_fns = {n: train_utils.make_monte_carlo_render_fn(model, params, kernels, n, seed=n)
-            for n in (int(x) for x in args.mc.split(','))}
+            for n in (int(x) for x in args.mc.split(',') if x)}
   results, figure_rows = [], []
   for setting in settings:
     gt = datasets.load_ground_truth(config.data_dir, setting, len(base_views), config.background)
@@ -95,7 +99,7 @@ def main() -> None:
     one = score('ours', sharp_fn)
     # Against the sharp render of the same view, the two alternating.
     ratio = evaluation.interleaved_time_ratio(sharp_fn, views[0], sharp_fn, sharp_views[0],
-                                              chunk)
+                                              chunk, args.ratio_rounds)
     entry = {'setting': setting['name'], 'parameters': parameters(setting),
              'blur_px': blur_px(setting), 'ours': one,
              'time_ratio_vs_sharp': ratio['ratio'], 'time_ratio_rounds': ratio['rounds'],
@@ -210,19 +214,23 @@ def write_table(path: str, summary: dict) -> None:
            + (f' Ours time / sharp: the median over {first["time_ratio_rounds"]} rounds of the '
               'two rendering the first view in turn.' if 'time_ratio_rounds' in first else ''),
            '',
-           '| setting | parameters | blur px | ours | '
-           + ''.join(f'ours, {k} parts | ' for k in parts)
-           + ' | '.join(f'MC {n}' for n in mcs) + ' | ours time / sharp |',
+           table_row(['setting', 'parameters', 'blur px', 'ours']
+                     + [f'ours, {k} parts' for k in parts] + [f'MC {n}' for n in mcs]
+                     + ['ours time / sharp']),
            '|---|---|---:|---:|' + '---:|' * (len(parts) + len(mcs)) + '---:|']
   for e in summary['settings']:
-    lines.append(f'| {e["setting"]} | {e["parameters"]} | {e["blur_px"]} | '
-                 f'{e["ours"]["psnr"]:.2f} | '
-                 + ''.join(f'{parts_of(e)[k]["psnr"]:.2f} | ' for k in parts)
-                 + ' | '.join(f'{e["monte_carlo"][n]["psnr"]:.2f}' for n in mcs)
-                 + f' | {e["time_ratio_vs_sharp"]:.3f} |')
+    lines.append(table_row([e['setting'], e['parameters'], e['blur_px'],
+                            f'{e["ours"]["psnr"]:.2f}']
+                           + [f'{parts_of(e)[k]["psnr"]:.2f}' for k in parts]
+                           + [f'{e["monte_carlo"][n]["psnr"]:.2f}' for n in mcs]
+                           + [f'{e["time_ratio_vs_sharp"]:.3f}']))
   lines += same_views_table(summary['settings'], parts)
   cli.write_text_atomic(path, '\n'.join(lines) + '\n')
   print('\n'.join(lines))
+
+
+def table_row(cells: list) -> str:
+  return '| ' + ' | '.join(str(c) for c in cells) + ' |'
 
 
 def same_views_table(settings: list[dict], parts: list) -> list[str]:

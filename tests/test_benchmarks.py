@@ -1,5 +1,5 @@
 """The benchmarks' arithmetic (no rendering): speed-up at equal PSNR, feature overheads and their
-2% verdicts, blur_quality's like-for-like table, and that
+2% verdicts, blur_quality's like-for-like table, PSNR at equal training time, and that
 the committed tables are what their JSON says."""
 
 import os
@@ -13,6 +13,7 @@ sys.path.insert(0, os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(
 import blur_quality  # noqa: E402
 import cost_of_features  # noqa: E402
 import edge_error  # noqa: E402
+import equal_time  # noqa: E402
 import time_vs_error  # noqa: E402
 
 
@@ -127,3 +128,29 @@ def test_program_digest_tells_the_same_computation_from_another():
   other = cost_of_features.costs_of(jax.jit(lambda a: a @ a * 3.0), x)
   assert twice['graph'] == again['graph'] != other['graph']
   assert twice['flops'] is None or twice['flops'] > 0
+
+
+def test_blur_quality_table_without_monte_carlo(tmp_path):
+  """`--mc ''` (the time ratio alone): the table has ours and the ratio, no empty columns."""
+  entry = {'setting': 's0', 'parameters': 'F=3 A=0.1', 'blur_px': 1.5, 'ours': {'psnr': 30.5},
+           'time_ratio_vs_sharp': 1.049, 'time_ratio_rounds': 15, 'monte_carlo': {}}
+  summary = {'name': 'n', 'filter': 'lens', 'aperture_shape': 'gaussian', 'configs': ['c.gin'],
+             'step': 10, 'machine': 'm', 'sharp_test': {'psnr': 35.0}, 'settings': [entry]}
+  blur_quality.write_table(str(tmp_path / 't.md'), summary)
+  lines = (tmp_path / 't.md').read_text().splitlines()
+  assert 'median over 15 rounds' in lines[2]
+  assert lines[4:] == ['| setting | parameters | blur px | ours | ours time / sharp |',
+                       '|---|---|---:|---:|---:|', '| s0 | F=3 A=0.1 | 1.5 | 30.50 | 1.049 |']
+
+
+def test_equal_time_reads_the_baseline_at_the_step_of_equal_time():
+  baseline = [{'step': 1000, 'test_psnr': 30.0}, {'step': 3000, 'test_psnr': 34.0}]
+  model = [{'step': 500, 'test_psnr': 29.0}, {'step': 1000, 'test_psnr': 33.5},
+           {'step': 2000, 'test_psnr': 35.0}]
+  # A model step costs 2 baseline steps: model step 1000 is baseline step 2000 (32 dB).
+  rows = equal_time.compare(model, baseline, step_ratio=2.0)
+  assert [r['baseline_step'] for r in rows] == [1000.0, 2000.0, 4000.0]
+  assert rows[0]['baseline_psnr'] == pytest.approx(30.0)
+  assert rows[1]['model_minus_baseline'] == pytest.approx(1.5)
+  assert rows[2]['baseline_psnr'] is None and rows[2]['model_minus_baseline'] is None
+  assert equal_time.psnr_at_step(baseline, 999) is None
