@@ -65,6 +65,9 @@ def main() -> None:
                       'lens, the Gaussian aperture (4,9)')
   parser.add_argument('--mc_large_views', type=int, default=2,
                       help='views scored for N >= 64 (all views for smaller N)')
+  parser.add_argument('--settings', default='',
+                      help='only these ground-truth settings (comma-separated names; '
+                      'default: all of the filter\'s)')
   parser.add_argument('--ratio_rounds', type=int, default=evaluation.RATIO_ROUNDS,
                       help='alternating rounds of the one-evaluation / sharp time ratio')
   args = parser.parse_args()
@@ -75,7 +78,9 @@ def main() -> None:
   model, params, step = cli.load_trained_model(config, split)
   kernels = filter_kernels(model, args.filter)
   kind = ground_truth_kind(kernels)
-  settings = [s for s in datasets.ground_truth_settings(config.data_dir) if s['kind'] == kind]
+  settings = select_settings(
+      [s for s in datasets.ground_truth_settings(config.data_dir) if s['kind'] == kind],
+      args.settings, config.data_dir)
   chunk = config.render_chunk_size
   base_views = [split.rays(i) for i in range(len(split.names))]
   sharp_fn = train_utils.make_render_fn(model, params)
@@ -135,6 +140,18 @@ def main() -> None:
   frames, labels = zip(*[tile for row in figure_rows for tile in row])
   render_command.write_png(stem + '_views.png', render_command.contact_sheet(
       list(frames), list(labels), columns=len(figure_rows[0])))
+
+
+def select_settings(settings: list[dict], names: str, data_dir: str) -> list[dict]:
+  """The settings named in `names` (comma-separated; '' keeps all), in the scene's order."""
+  if not names:
+    return settings
+  wanted = names.split(',')
+  unknown = sorted(set(wanted) - {s['name'] for s in settings})
+  if unknown:
+    raise SystemExit(f'--settings: {", ".join(unknown)} not among the ground-truth settings of '
+                     f'this filter in {data_dir}: {", ".join(s["name"] for s in settings)}')
+  return [s for s in settings if s['name'] in wanted]
 
 
 def mean_of_first(scores: dict, k: int) -> float:

@@ -154,3 +154,12 @@ def test_equal_time_reads_the_baseline_at_the_step_of_equal_time():
   assert rows[1]['model_minus_baseline'] == pytest.approx(1.5)
   assert rows[2]['baseline_psnr'] is None and rows[2]['model_minus_baseline'] is None
   assert equal_time.psnr_at_step(baseline, 999) is None
+
+
+def test_blur_quality_selects_named_settings_and_names_the_unknown():
+  settings = [{'name': 's0'}, {'name': 's1'}, {'name': 's2'}]
+  assert blur_quality.select_settings(settings, '', 'scene') == settings
+  assert blur_quality.select_settings(settings, 's2,s0', 'scene') == [{'name': 's0'},
+                                                                      {'name': 's2'}]
+  with pytest.raises(SystemExit, match='s7 not among .* in scene: s0, s1, s2'):
+    blur_quality.select_settings(settings, 's0,s7', 'scene')
