@@ -58,7 +58,7 @@ def main() -> None:
   parser.add_argument('--filter', choices=['lens', 'motion', 'both'], default='lens',
                       help='both: lens and motion together (a model with both filters)')
   parser.add_argument('--mc', default='1,4,16,64,256',
-                      help="Monte Carlo rays per pixel ('': none, e.g. to time the ratio only)")
+                      help="Monte Carlo rays per pixel ('': skips Monte Carlo)")
   parser.add_argument('--parts', default='',
                       help='also render with the kernel split into K parts, each in one '
                       'evaluation (K evaluations per pixel): motion, the exposure (e.g. 2,4); '
@@ -71,6 +71,8 @@ def main() -> None:
   parser.add_argument('--ratio_rounds', type=int, default=evaluation.RATIO_ROUNDS,
                       help='alternating rounds of the one-evaluation / sharp time ratio')
   args = parser.parse_args()
+  if args.ratio_rounds < 1:
+    parser.error(f'--ratio_rounds: must be at least 1, got {args.ratio_rounds}')
   parts = cli.parse_part_counts(parser, '--parts', args.parts,
                                 'aperture' if args.filter == 'lens' else 'exposure')
   config = configs.load_config(args.gin_configs, args.gin_bindings)
@@ -146,7 +148,7 @@ def select_settings(settings: list[dict], names: str, data_dir: str) -> list[dic
   """The settings named in `names` (comma-separated; '' keeps all), in the scene's order."""
   if not names:
     return settings
-  wanted = names.split(',')
+  wanted = [name.strip() for name in names.split(',')]
   unknown = sorted(set(wanted) - {s['name'] for s in settings})
   if unknown:
     raise SystemExit(f'--settings: {", ".join(unknown)} not among the ground-truth settings of '
@@ -228,8 +230,8 @@ def write_table(path: str, summary: dict) -> None:
            f'{what}, `{run}`, step {summary["step"]}, {summary["machine"]}. '
            f'Sharp test PSNR {summary["sharp_test"]["psnr"]:.2f} dB. PSNR in dB against the '
            f'ground truth, mean over test views.'
-           + (f' Ours time / sharp: the median over {first["time_ratio_rounds"]} rounds of the '
-              'two rendering the first view in turn.' if 'time_ratio_rounds' in first else ''),
+           + (f' Ours time / sharp: {rounds_text(first["time_ratio_rounds"])} of the two '
+              'rendering the first view in turn.' if 'time_ratio_rounds' in first else ''),
            '',
            table_row(['setting', 'parameters', 'blur px', 'ours']
                      + [f'ours, {k} parts' for k in parts] + [f'MC {n}' for n in mcs]
@@ -246,7 +248,15 @@ def write_table(path: str, summary: dict) -> None:
   print('\n'.join(lines))
 
 
-def table_row(cells: list) -> str:
+def rounds_text(rounds: int) -> str:
+  """How the time ratio was taken: 'the median over N rounds', or one round (a rough figure)."""
+  if rounds == 1:
+    return 'a single round (rough)'
+  return f'the median over {rounds} rounds'
+
+
+def table_row(cells: list[object]) -> str:
+  """A markdown table row of the cells' str()."""
   return '| ' + ' | '.join(str(c) for c in cells) + ' |'
 
 

@@ -5,22 +5,25 @@
       --baseline configs/cpu.gin --baseline_curve benchmarks/results/cpu_train_curve.json \
       --name dof_grid_vs_cpu_equal_time
 
-A train curve (test PSNR at each evaluated step, `train_curve.py`) is the same on any machine;
-its minutes are not: this 2-core machine ran the same config at 16 and at 22 steps/s hours
-apart, so curves timed at different times cannot be compared in minutes. This script times a
-training step of both configs side by side (the real step, filters' kernels drawn; the two
-alternating for --rounds rounds of --steps_per_round steps, freshly initialised parameters:
-cost does not depend on what was learnt) and puts the model's curve on the baseline's step
-axis: the model's step s takes as long as the baseline's step s * ratio. The baseline's PSNR
-there is interpolated on its curve (linear in step). A baseline step inside its schedule has
-not finished its learning-rate decay, so a baseline trained with max_steps = that many steps
-would score a little higher; past the curve's last step there is no baseline number (null).
-Writes results/<name>.{json,md,png}.
+A train curve (test PSNR at each evaluated step, `train_curve.py`) does not depend on the
+machine's speed; its minutes do: this 2-core machine ran `cpu.gin` at 22 steps/s on one day and
+at 14-16 on another, so curves timed at different times cannot be compared in minutes. This
+script times a training step of both configs side by side (the real step, filters' kernels
+drawn, batches prepared outside the timing; the two alternating for --rounds rounds of
+--steps_per_round steps, freshly initialised parameters: cost does not depend on what was
+learnt) and puts the model's curve on the baseline's step axis: the model's step s takes as
+long as the baseline's step s * ratio (the median over rounds of the per-round ratios). The
+baseline's PSNR there is interpolated on its curve (linear in step). A baseline step inside its
+schedule has not finished its learning-rate decay, so a baseline trained with max_steps = that
+many steps should score a little higher (not measured here); past the curve's last step there
+is no baseline number (null). A curve whose JSON names other configs or bindings than the ones
+timed is reported on stderr. Writes results/<name>.{json,md,png}.
 """
 
 import argparse
 import json
 import os
+import sys
 
 import matplotlib
 matplotlib.use('Agg')
@@ -28,20 +31,26 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 import render as render_command
-from cost_of_features import build, step_n
+from cost_of_features import Variant, build, step_n
 from internal import cli
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 RESULTS = os.path.join(REPO, 'benchmarks', 'results')
 
 
-def load_curve(path: str) -> list[dict]:
-  """A train_curve.py JSON's points: [{'step', 'test_psnr', ...}] in step order."""
+def load_curve(path: str, gin_configs: list[str], bindings: list[str]) -> list[dict]:
+  """A train_curve.py JSON's points: [{'step', 'test_psnr', ...}] in step order. Warns on
+  stderr if the curve was trained with other configs or bindings than `gin_configs` and
+  `bindings` (the ones about to be timed)."""
   with open(path) as f:
-    curve = json.load(f)['curve']
-  if not curve:
+    result = json.load(f)
+  if not result.get('curve'):
     raise SystemExit(f'{path}: field "curve" is empty')
-  return sorted(curve, key=lambda p: p['step'])
+  trained = (result.get('configs'), result.get('bindings'))
+  if trained != (gin_configs, bindings):
+    print(f'warning: {path} was trained with configs {trained[0]} and bindings {trained[1]}; '
+          f'timing configs {gin_configs} and bindings {bindings}', file=sys.stderr)
+  return sorted(result['curve'], key=lambda p: p['step'])
 
 
 def psnr_at_step(curve: list[dict], step: float) -> float | None:
@@ -69,7 +78,8 @@ def compare(model_curve: list[dict], baseline_curve: list[dict], step_ratio: flo
   return rows
 
 
-def time_step_ratio(model_variant, baseline_variant, rounds: int, steps_per_round: int) -> dict:
+def time_step_ratio(model_variant: Variant, baseline_variant: Variant, rounds: int,
+                    steps_per_round: int) -> dict:
   """Median over alternating rounds of (model seconds per step) / (baseline seconds per step)."""
   times = np.array([(step_n(model_variant, steps_per_round),
                      step_n(baseline_variant, steps_per_round)) for _ in range(rounds)])
@@ -81,10 +91,12 @@ def time_step_ratio(model_variant, baseline_variant, rounds: int, steps_per_roun
 
 
 def write_table(path: str, summary: dict) -> None:
+  """The markdown table of a summary (what `main` writes as JSON), to `path`."""
   timing = summary['timing']
+  run = lambda which: ' '.join(summary[which] + summary[f'{which}_bindings'])
   lines = [f'# {summary["name"]}: sharp test PSNR at equal training time', '',
-           f'Model `{" ".join(summary["model"])}` against baseline '
-           f'`{" ".join(summary["baseline"])}`, {summary["machine"]}. A model step takes '
+           f'Model `{run("model")}` against baseline `{run("baseline")}`, '
+           f'{summary["machine"]}. A model step takes '
            f'{timing["ratio"]:.3f}x a baseline step (median of {timing["rounds"]} alternating '
            f'rounds of {timing["steps_per_round"]} steps, '
            f'{min(timing["ratio_per_round"]):.3f}-{max(timing["ratio_per_round"]):.3f}; '
@@ -100,21 +112,23 @@ def write_table(path: str, summary: dict) -> None:
     diff = '-' if r['model_minus_baseline'] is None else f'{r["model_minus_baseline"]:+.2f}'
     lines.append(f'| {r["model_step"]} | {r["model_psnr"]:.2f} | {r["baseline_step"]:.0f} | '
                  f'{base} | {diff} |')
-  lines += ['', f'Baseline at the end of its schedule (step {summary["baseline_final"]["step"]}, '
-            f'the time of model step {summary["baseline_final"]["step"] / timing["ratio"]:.0f}): '
-            f'{summary["baseline_final"]["test_psnr"]:.2f} dB.']
+  last = summary['baseline_final']
+  lines += ['', f'Baseline at its curve\'s last step ({last["step"]}, the time of model step '
+            f'{last["step"] / timing["ratio"]:.0f}): {last["test_psnr"]:.2f} dB.']
   cli.write_text_atomic(path, '\n'.join(lines) + '\n')
   print('\n'.join(lines))
 
 
 def write_plot(path: str, summary: dict, model_curve: list[dict],
                baseline_curve: list[dict]) -> None:
-  """Both curves against minutes at the step times measured in this run."""
+  """Both curves against minutes at the baseline's step time measured in this run, the
+  model's steps scaled by the ratio (as in the table)."""
   timing = summary['timing']
+  baseline_seconds = timing['baseline_seconds_per_step']
   fig, ax = plt.subplots(figsize=(5, 3.5), dpi=120)
   for curve, seconds, label in (
-      (model_curve, timing['model_seconds_per_step'], ' '.join(summary['model'])),
-      (baseline_curve, timing['baseline_seconds_per_step'], ' '.join(summary['baseline']))):
+      (model_curve, baseline_seconds * timing['ratio'], ' '.join(summary['model'])),
+      (baseline_curve, baseline_seconds, ' '.join(summary['baseline']))):
     ax.plot([p['step'] * seconds / 60 for p in curve], [p['test_psnr'] for p in curve], 'o-',
             label=label)
   ax.set_xlabel('training minutes at the step times of this run')
@@ -133,17 +147,22 @@ def main() -> None:
   parser.add_argument('--model_bindings', action='append', default=[])
   parser.add_argument('--model_curve', required=True, help="the model's train_curve JSON")
   parser.add_argument('--baseline', action='append', required=True, help='gin config(s)')
+  parser.add_argument('--baseline_bindings', action='append', default=[])
   parser.add_argument('--baseline_curve', required=True)
-  parser.add_argument('--rounds', type=int, default=9)
+  parser.add_argument('--rounds', type=int, default=15)
   parser.add_argument('--steps_per_round', type=int, default=50)
   parser.add_argument('--name', required=True)
   args = parser.parse_args()
-  model_curve, baseline_curve = load_curve(args.model_curve), load_curve(args.baseline_curve)
+  if args.rounds < 1 or args.steps_per_round < 1:
+    parser.error('--rounds and --steps_per_round must be at least 1')
+  model_curve = load_curve(args.model_curve, args.model, args.model_bindings)
+  baseline_curve = load_curve(args.baseline_curve, args.baseline, args.baseline_bindings)
   model_variant = build('model', args.model, args.model_bindings, with_costs=False)
-  baseline_variant = build('baseline', args.baseline, [], with_costs=False)
+  baseline_variant = build('baseline', args.baseline, args.baseline_bindings, with_costs=False)
   timing = time_step_ratio(model_variant, baseline_variant, args.rounds, args.steps_per_round)
   summary = {'name': args.name, 'machine': render_command.machine_name(),
-             'model': args.model + args.model_bindings, 'baseline': args.baseline,
+             'model': args.model, 'model_bindings': args.model_bindings,
+             'baseline': args.baseline, 'baseline_bindings': args.baseline_bindings,
              'model_curve': args.model_curve, 'baseline_curve': args.baseline_curve,
              'timing': timing,
              'rows': compare(model_curve, baseline_curve, timing['ratio']),

@@ -100,7 +100,8 @@ RESULTS = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__)
 @pytest.mark.parametrize('module, name', [(blur_quality, 'dof_grid_parts_quality'),
                                           (blur_quality, 'motion_grid_parts_quality'),
                                           (time_vs_error, 'time_vs_error_grid'),
-                                          (edge_error, 'motion_grid_views_edges')])
+                                          (edge_error, 'motion_grid_views_edges'),
+                                          (equal_time, 'dof_grid_vs_cpu_equal_time')])
 def test_tables_are_what_their_json_says(module, name, tmp_path):
   """Each committed table (parts columns included: the aperture's for depth of field, the
   exposure's for motion) is what the table writer makes of the committed JSON beside it."""
@@ -112,7 +113,7 @@ def test_tables_are_what_their_json_says(module, name, tmp_path):
     committed = f.read()
   written = (tmp_path / 'table.md').read_text()
   assert written == committed
-  if name.startswith('dof'):
+  if module is blur_quality and name.startswith('dof'):
     assert '| ours, 4 parts | ours, 9 parts |' in written
   if name.startswith('time'):
     assert 'ours, aperture in 4 parts (4 evaluations)' in written
@@ -159,7 +160,7 @@ def test_equal_time_reads_the_baseline_at_the_step_of_equal_time():
 def test_blur_quality_selects_named_settings_and_names_the_unknown():
   settings = [{'name': 's0'}, {'name': 's1'}, {'name': 's2'}]
   assert blur_quality.select_settings(settings, '', 'scene') == settings
-  assert blur_quality.select_settings(settings, 's2,s0', 'scene') == [{'name': 's0'},
+  assert blur_quality.select_settings(settings, 's2, s0', 'scene') == [{'name': 's0'},
                                                                       {'name': 's2'}]
   with pytest.raises(SystemExit, match='s7 not among .* in scene: s0, s1, s2'):
     blur_quality.select_settings(settings, 's0,s7', 'scene')
