@@ -33,6 +33,7 @@ import numpy as np
 import render as render_command
 from cost_of_features import Variant, build, step_n
 from internal import cli
+from internal import evaluation
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 RESULTS = os.path.join(REPO, 'benchmarks', 'results')
@@ -80,13 +81,13 @@ def compare(model_curve: list[dict], baseline_curve: list[dict], step_ratio: flo
 
 def time_step_ratio(model_variant: Variant, baseline_variant: Variant, rounds: int,
                     steps_per_round: int) -> dict:
-  """Median over alternating rounds of (model seconds per step) / (baseline seconds per step)."""
-  times = np.array([(step_n(model_variant, steps_per_round),
-                     step_n(baseline_variant, steps_per_round)) for _ in range(rounds)])
-  return {'ratio': float(np.median(times[:, 0] / times[:, 1])),
-          'ratio_per_round': (times[:, 0] / times[:, 1]).tolist(),
-          'model_seconds_per_step': float(np.median(times[:, 0])),
-          'baseline_seconds_per_step': float(np.median(times[:, 1])),
+  """Median over alternating rounds of (model seconds per step) / (baseline seconds per step)
+  (evaluation.alternating_ratio)."""
+  timing = evaluation.alternating_ratio(lambda: step_n(model_variant, steps_per_round),
+                                        lambda: step_n(baseline_variant, steps_per_round), rounds)
+  return {'ratio': timing['ratio'], 'ratio_per_round': timing['ratio_per_round'],
+          'model_seconds_per_step': timing['seconds_a'],
+          'baseline_seconds_per_step': timing['seconds_b'],
           'rounds': rounds, 'steps_per_round': steps_per_round}
 
 

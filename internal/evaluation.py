@@ -121,9 +121,18 @@ def interleaved_time_ratio(
   seconds = lambda render_fn, rays: _timed_render(render_fn, rays, chunk_size)[1]
   seconds(render_a, rays_a)
   seconds(render_b, rays_b)
-  times = np.array([(seconds(render_a, rays_a), seconds(render_b, rays_b))
-                    for _ in range(rounds)])
-  return {'ratio': float(np.median(times[:, 0] / times[:, 1])),
+  return alternating_ratio(lambda: seconds(render_a, rays_a), lambda: seconds(render_b, rays_b),
+                           rounds)
+
+
+def alternating_ratio(seconds_a: Callable[[], float], seconds_b: Callable[[], float],
+                      rounds: int) -> dict:
+  """Times A and B in turn for `rounds` rounds (each call returns the seconds it measured):
+  'ratio', the median over rounds of t_A / t_B; 'ratio_per_round'; 'seconds_a' / 'seconds_b',
+  the medians of each; 'rounds'."""
+  times = np.array([(seconds_a(), seconds_b()) for _ in range(rounds)])
+  ratios = times[:, 0] / times[:, 1]
+  return {'ratio': float(np.median(ratios)), 'ratio_per_round': ratios.tolist(),
           'seconds_a': float(np.median(times[:, 0])), 'seconds_b': float(np.median(times[:, 1])),
           'rounds': rounds}
 

@@ -123,3 +123,14 @@ def test_interleaved_time_ratio_alternates_after_compiling_each(monkeypatch):
   assert result['ratio'] == pytest.approx(3.0)
   assert result['seconds_a'] == pytest.approx(0.3) and result['seconds_b'] == pytest.approx(0.1)
   assert result['rounds'] == 4
+
+
+def test_alternating_ratio_is_the_median_of_per_round_ratios_in_turn():
+  order = []
+  a = iter([2.0, 9.0, 4.0])
+  b = iter([1.0, 3.0, 1.0])
+  timing = evaluation.alternating_ratio(lambda: order.append('a') or next(a),
+                                        lambda: order.append('b') or next(b), rounds=3)
+  assert order == ['a', 'b'] * 3
+  assert timing['ratio_per_round'] == [2.0, 3.0, 4.0] and timing['ratio'] == 3.0
+  assert timing['seconds_a'] == 4.0 and timing['seconds_b'] == 1.0 and timing['rounds'] == 3
