@@ -14,13 +14,13 @@ Writes results/<name>.json, .md and .png.
 
 import argparse
 import json
-import os
 
 import matplotlib
 matplotlib.use('Agg')
 import matplotlib.pyplot as plt
 import numpy as np
 
+import benchmark_io
 import blur_quality
 import render as render_command
 from internal import cli
@@ -81,11 +81,7 @@ def main() -> None:
   summary = {'name': args.name, 'configs': args.gin_configs, 'bindings': args.gin_bindings,
              'step': step, 'filter': which, 'mc': args.mc, 'views': args.views,
              'machine': render_command.machine_name(), 'scales': SCALES, 'settings': rows}
-  stem = os.path.join(blur_quality.RESULTS, args.name)
-  os.makedirs(blur_quality.RESULTS, exist_ok=True)
-  cli.write_text_atomic(stem + '.json', json.dumps(summary, indent=2))
-  write_table(stem + '.md', summary)
-  write_plot(stem + '.png', summary)
+  benchmark_io.write_results(args.name, summary, write_table, write_plot)
 
 
 def write_table(path: str, summary: dict) -> None:

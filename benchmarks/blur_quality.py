@@ -21,7 +21,6 @@ setting's first test view, ground truth beside every method (Monte Carlo up to N
 
 import argparse
 import json
-import os
 
 import matplotlib
 matplotlib.use('Agg')
@@ -29,6 +28,7 @@ import matplotlib.pyplot as plt
 import matplotlib.ticker
 import numpy as np
 
+import benchmark_io
 import render as render_command
 from internal import cli
 from internal import configs
@@ -38,8 +38,6 @@ from internal import filters
 from internal import image
 from internal import train_utils
 
-REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-RESULTS = os.path.join(REPO, 'benchmarks', 'results')
 KIND_OF_SHAPE = {'gaussian': 'gaussian_aperture', 'disk': 'thinlens_disk'}
 # Where a setting's entry keeps its parts' scores, by --filter (the lens splits the aperture).
 PARTS_KEY = {'lens': 'aperture_parts', 'motion': 'exposure_parts', 'both': 'exposure_parts'}
@@ -134,11 +132,7 @@ def main() -> None:
                                      if isinstance(k, filters.LensFilter)), None),
              'machine': render_command.machine_name(),
              'sharp_test': sharp, 'settings': results}
-  os.makedirs(RESULTS, exist_ok=True)
-  stem = os.path.join(RESULTS, args.name)
-  cli.write_text_atomic(stem + '.json', json.dumps(summary, indent=2))
-  write_table(stem + '.md', summary)
-  write_plot(stem + '.png', summary)
+  stem = benchmark_io.write_results(args.name, summary, write_table, write_plot)
   frames, labels = zip(*[tile for row in figure_rows for tile in row])
   render_command.write_png(stem + '_views.png', render_command.contact_sheet(
       list(frames), list(labels), columns=len(figure_rows[0])))

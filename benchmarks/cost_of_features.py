@@ -27,8 +27,6 @@ against batch size for the plain model. Writes benchmarks/results/<name>.{json,m
 import argparse
 import dataclasses
 import hashlib
-import json
-import os
 import time
 
 import jax
@@ -37,6 +35,7 @@ matplotlib.use('Agg')
 import matplotlib.pyplot as plt
 import numpy as np
 
+import benchmark_io
 import render as render_command
 from internal import camera_utils
 from internal import cli
@@ -44,8 +43,6 @@ from internal import configs
 from internal import models
 from internal import train_utils
 
-REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-RESULTS = os.path.join(REPO, 'benchmarks', 'results')
 RENDER_REPEATS = 3  # Renders per variant and round; the fastest counts.
 L2 = "Config.data_loss = 'mse'"
 VARIANTS = {
@@ -318,11 +315,7 @@ def main() -> None:
                          [128, 256, 512, 1024] if not args.quick else [128, 256, 1024],
                          max(3, rounds // 3)),
   }
-  os.makedirs(RESULTS, exist_ok=True)
-  stem = os.path.join(RESULTS, args.name)
-  cli.write_text_atomic(stem + '.json', json.dumps(summary, indent=2))
-  write_table(stem + '.md', summary)
-  write_plot(stem + '.png', summary)
+  benchmark_io.write_results(args.name, summary, write_table, write_plot)
 
 
 if __name__ == '__main__':

@@ -20,13 +20,13 @@ renders, their errors, the edge mask).
 
 import argparse
 import json
-import os
 
 import matplotlib
 matplotlib.use('Agg')
 import matplotlib.pyplot as plt
 import numpy as np
 
+import benchmark_io
 import blur_quality
 import render as render_command
 from internal import cli
@@ -91,11 +91,8 @@ def main() -> None:
              'step': step, 'filter': args.filter, 'mc': args.mc, 'views': num_views,
              'relative_jump': args.relative_jump, 'machine': render_command.machine_name(),
              'settings': rows, 'per_view': per_view}
-  stem = os.path.join(blur_quality.RESULTS, args.name)
-  os.makedirs(blur_quality.RESULTS, exist_ok=True)
-  cli.write_text_atomic(stem + '.json', json.dumps(summary, indent=2))
-  write_table(stem + '.md', summary)
-  write_figure(stem + '.png', summary, panels)
+  benchmark_io.write_results(args.name, summary, write_table,
+                             lambda path, summary: write_figure(path, summary, panels))
 
 
 def region_scores(gt: np.ndarray, ours: np.ndarray, mc: np.ndarray, masks: np.ndarray,

@@ -22,7 +22,6 @@ timed is reported on stderr. Writes results/<name>.{json,md,png}.
 
 import argparse
 import json
-import os
 import sys
 
 import matplotlib
@@ -30,13 +29,11 @@ matplotlib.use('Agg')
 import matplotlib.pyplot as plt
 import numpy as np
 
+import benchmark_io
 import render as render_command
 from cost_of_features import Variant, build, step_n
 from internal import cli
 from internal import evaluation
-
-REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-RESULTS = os.path.join(REPO, 'benchmarks', 'results')
 
 
 def load_curve(path: str, gin_configs: list[str], bindings: list[str]) -> list[dict]:
@@ -168,11 +165,9 @@ def main() -> None:
              'timing': timing,
              'rows': compare(model_curve, baseline_curve, timing['ratio']),
              'baseline_final': baseline_curve[-1]}
-  os.makedirs(RESULTS, exist_ok=True)
-  stem = os.path.join(RESULTS, args.name)
-  cli.write_text_atomic(stem + '.json', json.dumps(summary, indent=2))
-  write_table(stem + '.md', summary)
-  write_plot(stem + '.png', summary, model_curve, baseline_curve)
+  benchmark_io.write_results(
+      args.name, summary, write_table,
+      lambda path, summary: write_plot(path, summary, model_curve, baseline_curve))
 
 
 if __name__ == '__main__':

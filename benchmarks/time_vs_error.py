@@ -1,15 +1,17 @@
 """Run time against error for depth of field and motion blur, every method in one run.
 
-  python benchmarks/time_vs_error.py --quick        # CPU, a few minutes
+  python benchmarks/time_vs_error.py --quick        # CPU, 2 settings per filter, N up to 32
   python benchmarks/time_vs_error.py                # every ground-truth setting, N up to 256
 
 Needs, per filter, a model trained with the filtered MLE loss and the same model trained with
-the L2 loss (the defaults are the README's commands):
+the L2 loss. The defaults are the grid-encoded models (the README's main job, and its CPU
+choice); --dof_configs / --motion_configs and the checkpoint flags take any other (the IPE
+models: configs/dof.gin, configs/motion.gin):
 
-  python train.py --gin_configs=configs/dof.gin
-  python train.py --gin_configs=configs/dof.gin --gin_bindings="Config.data_loss='mse'" \
-      --gin_bindings="Config.checkpoint_dir='runs/dof_l2'"
-  (and the same with configs/motion.gin, runs/motion, runs/motion_l2)
+  python train.py --gin_configs=configs/dof_grid.gin
+  python train.py --gin_configs=configs/dof_grid.gin --gin_bindings="Config.data_loss='mse'" \
+      --gin_bindings="Config.checkpoint_dir='runs/dof_grid_l2'"
+  (and the same with configs/motion_grid.gin, runs/motion_grid, runs/motion_grid_l2)
 
 On the bundled scene's ground truth (Gaussian-aperture depth of field; camera motion), for each
 setting, renders the test views with
@@ -26,20 +28,22 @@ setting, renders the test views with
 and scores each against the ground truth (PSNR, SSIM on 8-bit sRGB), timing it (median seconds
 per image, compilation excluded). `speedup_vs_mc_at_equal_psnr` is the Monte Carlo time needed to
 reach our PSNR (interpolated linearly in PSNR against log time on its curve of means over the
-settings) over our time. Writes benchmarks/results/<name>.{json,md,png}.
+settings) over our time. Writes benchmarks/results/<name>.{json,md,png}; the JSON and the table
+hold the run's wall time (model loading and compilation included).
 """
 
 import argparse
 import dataclasses
 import json
 import math
-import os
+import time
 
 import matplotlib
 matplotlib.use('Agg')
 import matplotlib.pyplot as plt
 import numpy as np
 
+import benchmark_io
 import blur_quality
 import render as render_command
 from internal import cli
@@ -50,19 +54,17 @@ from internal import evaluation
 from internal import filters
 from internal import train_utils
 
-REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-RESULTS = os.path.join(REPO, 'benchmarks', 'results')
 
 # Per filter: the kernel type, the ground-truth kind, defaults, and the settings of --quick.
 # parts: what the kernel is split into (`parts_key` in the JSON, `word` in the table).
 FILTERS = {
-    'dof': dict(kernel=filters.LensFilter, kind='gaussian_aperture', configs='configs/dof.gin',
-                checkpoint='runs/dof', l2_checkpoint='runs/dof_l2',
+    'dof': dict(kernel=filters.LensFilter, kind='gaussian_aperture', configs='configs/dof_grid.gin',
+                checkpoint='runs/dof_grid', l2_checkpoint='runs/dof_grid_l2',
                 quick_settings=('dof_gauss_s1', 'dof_gauss_s4'),
                 parts_key='aperture_parts', parts_word='aperture',
                 make_parts_fn=train_utils.make_aperture_parts_render_fn),
-    'motion': dict(kernel=filters.MotionFilter, kind='motion', configs='configs/motion.gin',
-                   checkpoint='runs/motion', l2_checkpoint='runs/motion_l2',
+    'motion': dict(kernel=filters.MotionFilter, kind='motion', configs='configs/motion_grid.gin',
+                   checkpoint='runs/motion_grid', l2_checkpoint='runs/motion_grid_l2',
                    quick_settings=('motion_s1', 'motion_s2'),
                    parts_key='exposure_parts', parts_word='exposure',
                    make_parts_fn=train_utils.make_exposure_parts_render_fn),
@@ -74,7 +76,8 @@ def parse_args() -> argparse.Namespace:
   parser = argparse.ArgumentParser(description=__doc__,
                                    formatter_class=argparse.RawDescriptionHelpFormatter)
   parser.add_argument('--quick', action='store_true',
-                      help='two settings per filter, 2 views, N up to 64 (CPU: a few minutes)')
+                      help='two settings per filter, 2 views, N up to 32 (CPU: about 12 minutes; '
+                      'Monte Carlo 64 would add 40%%: --mc 1,2,4,8,16,32,64)')
   parser.add_argument('--filters', default='dof,motion')
   parser.add_argument('--mc', default=None, help='Monte Carlo samples per pixel, e.g. 1,2,4')
   parser.add_argument('--views', type=int, default=None, help='test views scored (>= 2)')
@@ -93,7 +96,7 @@ def parse_args() -> argparse.Namespace:
     parser.add_argument(f'--{name}_l2_checkpoint', default=spec['l2_checkpoint'],
                         help='"none": leave the L2-loss model out')
   args = parser.parse_args()
-  args.mc = [int(n) for n in (args.mc or ('1,2,4,8,16,32,64' if args.quick
+  args.mc = [int(n) for n in (args.mc or ('1,2,4,8,16,32' if args.quick
                                           else '1,2,4,8,16,32,64,128,256')).split(',')]
   args.motion_parts = cli.parse_part_counts(parser, '--motion_parts', args.motion_parts,
                                             'exposure')
@@ -233,7 +236,9 @@ def write_table(path: str, summary: dict) -> None:
   lines = [f'# Run time against error ({summary["machine"]})', '',
            'Mean over the settings listed, test views scored against the ground truth '
            '(8-bit sRGB). Seconds per image: median, compilation excluded. '
-           f'{"`--quick`" if summary["quick"] else "Full run"}.', '']
+           f'{"`--quick`" if summary["quick"] else "Full run"}.'
+           + (f' The whole run took {summary["wall_seconds"] / 60:.1f} minutes (loading and '
+              'compilation included).' if 'wall_seconds' in summary else ''), '']
   for name, result in summary['filters'].items():
     means = result['mean']
     ratio = result['speedup_vs_mc_at_equal_psnr']
@@ -313,13 +318,11 @@ def write_plot(path: str, summary: dict) -> None:
 
 def main() -> None:
   args = parse_args()
+  start = time.monotonic()
   summary = {'name': args.name, 'quick': args.quick, 'machine': render_command.machine_name(),
              'filters': {name: benchmark_filter(name, args) for name in args.filters.split(',')}}
-  os.makedirs(RESULTS, exist_ok=True)
-  stem = os.path.join(RESULTS, args.name)
-  cli.write_text_atomic(stem + '.json', json.dumps(summary, indent=2))
-  write_table(stem + '.md', summary)
-  write_plot(stem + '.png', summary)
+  summary['wall_seconds'] = time.monotonic() - start
+  benchmark_io.write_results(args.name, summary, write_table, write_plot)
 
 
 if __name__ == '__main__':

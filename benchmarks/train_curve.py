@@ -20,10 +20,10 @@ import matplotlib
 matplotlib.use('Agg')
 import matplotlib.pyplot as plt
 
+import benchmark_io
 from internal import cli
 
-RESULTS = os.path.join(os.path.dirname(os.path.abspath(__file__)), 'results')
-REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+REPO, RESULTS = benchmark_io.REPO, benchmark_io.RESULTS
 
 
 def main() -> None:

@@ -6,15 +6,20 @@ import os
 import sys
 import types
 
+import numpy as np
 import pytest
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))),
                                 'benchmarks'))
+import benchmark_io  # noqa: E402
 import blur_quality  # noqa: E402
 import cost_of_features  # noqa: E402
 import edge_error  # noqa: E402
+import empty_space  # noqa: E402
 import equal_time  # noqa: E402
+import latest_tables  # noqa: E402
 import time_vs_error  # noqa: E402
+from internal import errors  # noqa: E402
 
 
 def test_speedup_interpolates_monte_carlo_in_log_time():
@@ -93,15 +98,17 @@ def test_edge_error_scores_each_view_over_all_settings_and_its_own_pixels():
   assert rows[1]['all']['ours'] < rows[0]['all']['ours']
 
 
-RESULTS = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), 'benchmarks',
-                       'results')
+RESULTS = benchmark_io.RESULTS
 
 
 @pytest.mark.parametrize('module, name', [(blur_quality, 'dof_grid_parts_quality'),
                                           (blur_quality, 'motion_grid_parts_quality'),
                                           (time_vs_error, 'time_vs_error_grid'),
+                                          (time_vs_error, 'time_vs_error'),
+                                          (time_vs_error, 'time_vs_error_mc64'),
                                           (edge_error, 'motion_grid_views_edges'),
-                                          (equal_time, 'dof_grid_vs_cpu_equal_time')])
+                                          (equal_time, 'dof_grid_vs_cpu_equal_time'),
+                                          (empty_space, 'dof_grid_empty_space')])
 def test_tables_are_what_their_json_says(module, name, tmp_path):
   """Each committed table (parts columns included: the aperture's for depth of field, the
   exposure's for motion) is what the table writer makes of the committed JSON beside it."""
@@ -164,3 +171,80 @@ def test_blur_quality_selects_named_settings_and_names_the_unknown():
                                                                       {'name': 's2'}]
   with pytest.raises(SystemExit, match='s7 not among .* in scene: s0, s1, s2'):
     blur_quality.select_settings(settings, 's0,s7', 'scene')
+
+
+def test_latest_tables_replaces_only_the_marked_section(tmp_path):
+  (tmp_path / 'a.md').write_text('# Title\n\n## dof\n\n| x |\n')
+  section = latest_tables.tables_section(str(tmp_path), ('a',))
+  assert '### a.md\n\n#### Title\n\n##### dof\n\n| x |' in section
+  readme = f'intro\n{latest_tables.BEGIN}\nstale\n{latest_tables.END}\nafter\n'
+  assert latest_tables.with_tables(readme, section) == f'intro\n{section}\nafter\n'
+  with pytest.raises(errors.FilteredNerfError, match='marker'):
+    latest_tables.with_tables('no markers', section)
+  with pytest.raises(errors.FilteredNerfError, match='b.md: no such table'):
+    latest_tables.tables_section(str(tmp_path), ('b',))
+
+
+def test_benchmarks_readme_holds_the_latest_tables():
+  """benchmarks/README.md's tables section is the committed results (latest_tables.py --check)."""
+  with open(latest_tables.README) as f:
+    readme = f.read()
+  assert latest_tables.with_tables(readme, latest_tables.tables_section()) == readme, (
+      'run python benchmarks/latest_tables.py')
+
+
+def test_occupied_segment_holds_the_asked_mass_of_the_weights():
+  # Brute force: the weight inside [lo, hi], each interval's weight spread uniformly over it.
+  rng = np.random.default_rng(0)
+  sdist = np.sort(rng.uniform(size=(50, 9)), axis=-1)
+  sdist[:, 0], sdist[:, -1] = 0.0, 1.0
+  weights = rng.exponential(size=(50, 8)) * (rng.uniform(size=(50, 8)) < 0.6)
+  weights[:, 3] += 0.1  # No empty ray.
+  lo, hi = empty_space.occupied_segment(sdist, weights, 0.9)
+  grid = np.linspace(0, 1, 200001)
+  for r in range(50):
+    density = weights[r] / np.diff(sdist[r])
+    per_point = density[np.clip(np.searchsorted(sdist[r], grid, side='right') - 1, 0, 7)]
+    inside = (grid >= lo[r]) & (grid <= hi[r])
+    mass = per_point[inside].sum() / per_point.sum()
+    assert mass == pytest.approx(0.9, abs=2e-3)
+  # Runs of empty intervals on both sides are skipped: the whole mass is in [0.4, 0.5].
+  lo, hi = empty_space.occupied_segment(np.array([[0.0, 0.1, 0.2, 0.4, 0.5, 0.7, 0.8, 1.0]]),
+                                        np.array([[0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0]]), 1.0)
+  assert lo == pytest.approx([0.4]) and hi == pytest.approx([0.5])
+  # One interval holds all the weight: the central half of it.
+  lo, hi = empty_space.occupied_segment(np.array([[0.0, 0.25, 0.5, 1.0]]),
+                                        np.array([[0.0, 2.0, 0.0]]), 0.5)
+  assert lo == pytest.approx([0.3125]) and hi == pytest.approx([0.4375])
+
+
+def test_sample_statistics_measures_concentration_against_uniform():
+  # Two rays hit a surface whose weight fills [0.5, 0.6]; the NeRF level puts 2 of its 4
+  # intervals there (5x the density of uniform sampling); a uniform level of 10 intervals has
+  # 1 midpoint there: 1x.
+  nerf_sdist = np.array([[0.0, 0.5, 0.55, 0.6, 1.0]] * 2 + [[0.0, 0.25, 0.5, 0.75, 1.0]])
+  nerf_weights = np.array([[0.0, 0.5, 0.5, 0.0]] * 2 + [[0.0, 0.0, 0.0, 0.0]])
+  uniform = np.linspace(0, 1, 11)[None].repeat(3, axis=0)
+  levels = [{'sdist': uniform, 'weights': np.full((3, 10), 0.1)},
+            {'sdist': nerf_sdist, 'weights': nerf_weights, 'acc': np.array([1.0, 1.0, 0.0])}]
+  stats = empty_space.sample_statistics(levels, mass=1.0)
+  assert stats['hit_rays'] == 2 and stats['rays'] == 3
+  assert stats['segment_length_median'] == pytest.approx(0.1)
+  nerf, prop = stats['levels'][1], stats['levels'][0]
+  assert nerf['share_inside'] == pytest.approx(0.5)
+  assert nerf['concentration_median'] == pytest.approx(5.0)
+  assert nerf['uniform_equivalent_median'] == pytest.approx(20.0)
+  assert prop['share_inside'] == pytest.approx(0.1)
+  assert prop['concentration_median'] == pytest.approx(1.0)
+
+
+def test_sample_statistics_takes_the_median_over_rays():
+  # Three hit rays whose NeRF samples are 1x, 2x and 5x denser than uniform at the surface:
+  # the median is 2x, not the mean (8/3).
+  sdist = np.array([[0.0, 0.25, 0.5, 0.75, 1.0],      # segment [0.25, 0.5], 1 of 4 inside
+                    [0.0, 0.25, 0.375, 0.5, 1.0],     # segment [0.25, 0.5]: 2 of 4
+                    [0.0, 0.4, 0.45, 0.5, 1.0]])      # segment [0.4, 0.5]: 2 of 4
+  weights = np.array([[0.0, 1.0, 0.0, 0.0], [0.0, 0.5, 0.5, 0.0], [0.0, 0.5, 0.5, 0.0]])
+  levels = [{'sdist': sdist, 'weights': weights, 'acc': np.ones(3)}]
+  nerf = empty_space.sample_statistics(levels, mass=1.0)['levels'][0]
+  assert nerf['concentration_median'] == pytest.approx(2.0)
