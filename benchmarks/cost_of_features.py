@@ -99,6 +99,7 @@ def build(name: str, gin_configs: list[str], bindings: list[str], batch_size: in
   test = cli.load_split(config, 'test')
   model = train_utils.construct_model(config, train)
   state = train_utils.create_train_state(model, config, mesh)
+  train_utils.clear_compiled_renders()  # Each build its own executable, as its step has.
   render_fn = train_utils.make_render_fn(model, state.params)
   step_fn = train_utils.make_train_step(model, config, mesh)
   batcher = train_utils.RayBatcher(train, config.batch_size, config.seed, mesh)
@@ -107,7 +108,8 @@ def build(name: str, gin_configs: list[str], bindings: list[str], batch_size: in
       lambda x: np.asarray(x).reshape((-1,) + x.shape[2:])[:config.render_chunk_size],
       variant.view)
   if with_costs:
-    variant.costs = {'render': costs_of(render_fn, first_chunk),
+    variant.costs = {'render': costs_of(train_utils.compiled_render(model), state.params,
+                                        first_chunk),
                      'step': costs_of(step_fn, state, batcher(0))}
   render_seconds(variant)  # Compile both before any timing.
   step_n(variant, 1)

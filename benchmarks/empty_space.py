@@ -110,14 +110,15 @@ def uniform_model(model: models.Model, num_samples: int) -> models.Model:
   return model.clone(num_levels=1, num_nerf_samples=num_samples)
 
 
-def flops_per_chunk(render_fn, views, chunk: int) -> float | None:
-  """XLA's FLOP count of one compiled render of `chunk` rays (the first view's, repeated if it
-  has fewer)."""
+def flops_per_chunk(model: models.Model, params, views, chunk: int) -> float | None:
+  """XLA's FLOP count of one compiled render by `model` of `chunk` rays (the first view's,
+  repeated if it has fewer)."""
   def first_chunk(x):
     flat = np.asarray(x).reshape((-1,) + x.shape[2:])
     return np.resize(flat, (chunk,) + flat.shape[1:])
   chunk_rays = jax.tree_util.tree_map(first_chunk, views[0])
-  return cost_of_features.costs_of(render_fn, chunk_rays)['flops']
+  return cost_of_features.costs_of(train_utils.compiled_render(model), params,
+                                  chunk_rays)['flops']
 
 
 def write_table(path: str, summary: dict) -> None:
@@ -211,7 +212,7 @@ def main() -> None:
     fn = train_utils.make_render_fn(candidate, params)
     scored = evaluation.time_and_score(fn, views, references, chunk)
     renders.append({'sampling': label, 'uniform_samples': n,
-                    'flops': flops_per_chunk(fn, views, chunk),
+                    'flops': flops_per_chunk(candidate, params, views, chunk),
                     **{k: scored[k] for k in ('psnr', 'ssim', 'seconds_per_image',
                                               'psnr_per_view')}})
     print(json.dumps(renders[-1]), flush=True)

@@ -50,22 +50,27 @@ def with_tables(readme: str, section: str, path: str = README) -> str:
   return readme[:start] + section + readme[stop + len(END):]
 
 
-def main() -> None:
+def readme_and_latest(path: str = README) -> tuple[str, str]:
+  """The README's text, and that text with the latest tables."""
+  with open(path) as f:
+    readme = f.read()
+  return readme, with_tables(readme, tables_section(), path)
+
+
+def main(argv: list[str]) -> None:
   parser = argparse.ArgumentParser(description=__doc__,
                                    formatter_class=argparse.RawDescriptionHelpFormatter)
   parser.add_argument('--check', action='store_true',
                       help='only check that the README holds the latest tables')
-  args = parser.parse_args()
-  with open(README) as f:
-    readme = f.read()
-  updated = with_tables(readme, tables_section())
+  args = parser.parse_args(argv)
+  readme, latest = readme_and_latest()
   if args.check:
-    if updated != readme:
+    if latest != readme:
       sys.exit(f'{README}: its tables are not the latest results; run '
                'python benchmarks/latest_tables.py')
     return
-  cli.write_text_atomic(README, updated)
+  cli.write_text_atomic(README, latest)
 
 
 if __name__ == '__main__':
-  main()
+  cli.run(main, sys.argv[1:])

@@ -26,9 +26,14 @@ setting, renders the test views with
       --motion_parts; depth of field: the Gaussian aperture as K = 4 or 9 narrower ones,
       --dof_parts);
 and scores each against the ground truth (PSNR, SSIM on 8-bit sRGB), timing it (median seconds
-per image, compilation excluded). `speedup_vs_mc_at_equal_psnr` is the Monte Carlo time needed to
-reach our PSNR (interpolated linearly in PSNR against log time on its curve of means over the
-settings) over our time. Writes benchmarks/results/<name>.{json,md,png}; the JSON and the table
+per image, compilation excluded). Every timed render is followed by a sharp render of the same
+model (the yardstick), and each method's time is also read as the median of its seconds over the
+mean of the yardstick's on either side, so that methods timed minutes apart on a machine whose
+speed drifts compare as if timed at the same moment (one evaluation and the sharp render, of
+equal cost, once read 1.19x apart in one run). `speedup_vs_mc_at_equal_psnr` is the Monte Carlo
+time needed to reach our PSNR (interpolated linearly in PSNR against log time on its curve of
+means over the settings) over our time, both in yardstick units. Writes
+benchmarks/results/<name>.{json,md,png}; the JSON and the table
 hold the run's wall time (model loading and compilation included).
 """
 
@@ -143,20 +148,25 @@ def time_to_reach(target: float, seconds: list[float], psnrs: list[float]) -> fl
   return None
 
 
-def speedup(ours: dict, mc: dict[int, dict]) -> dict:
-  """speedup_vs_mc_at_equal_psnr (or None and a reason) of our point against an MC curve."""
+# The time that speedups compare: per image, in sharp renders of the same model timed alongside.
+TIME_KEY = 'yardstick_ratio'
+
+
+def speedup(ours: dict, mc: dict[int, dict], time_key: str = TIME_KEY) -> dict:
+  """speedup_vs_mc_at_equal_psnr (or None and a reason) of our point against an MC curve, each
+  point's time being its `time_key`."""
   ns = sorted(mc)
-  needed = time_to_reach(ours['psnr'], [mc[n]['seconds_per_image'] for n in ns],
+  needed = time_to_reach(ours['psnr'], [mc[n][time_key] for n in ns],
                          [mc[n]['psnr'] for n in ns])
   if needed is None:
     best = max(ns, key=lambda n: mc[n]['psnr'])
     return {'speedup_vs_mc_at_equal_psnr': None,
             'reason': f'Monte Carlo never reaches our {ours["psnr"]:.2f} dB (best: '
                       f'{mc[best]["psnr"]:.2f} dB with N = {best}); speedup > '
-                      f'{mc[ns[-1]]["seconds_per_image"] / ours["seconds_per_image"]:.0f}x'}
+                      f'{mc[ns[-1]][time_key] / ours[time_key]:.0f}x'}
   reached_at_first = mc[ns[0]]['psnr'] >= ours['psnr']
-  return {'speedup_vs_mc_at_equal_psnr': needed / ours['seconds_per_image'],
-          'mc_seconds_at_our_psnr': needed,
+  return {'speedup_vs_mc_at_equal_psnr': needed / ours[time_key],
+          f'mc_{time_key}_at_our_psnr': needed,
           'reason': (f'Monte Carlo with N = {ns[0]} already reaches our PSNR (the ratio is an '
                      'upper bound)') if reached_at_first else None}
 
@@ -179,6 +189,10 @@ def benchmark_filter(name: str, args: argparse.Namespace) -> dict:
   chunk = config.render_chunk_size
   sharp_views = [split.rays(i) for i in range(args.views)]
   ours_fn = train_utils.make_render_fn(model, params)
+  yardstick = lambda: evaluation.render_seconds(ours_fn, sharp_views[0], chunk)
+  yardstick()  # Compiles it.
+  score = lambda fn, views_, gt_, finish=None: evaluation.time_and_score(
+      fn, views_, gt_, chunk, finish, yardstick=yardstick)
   parts_key = spec['parts_key']
   parts_fns = {k: spec['make_parts_fn'](model, params, k) for k in getattr(args, f'{name}_parts')}
   # Built once for every setting: each make_*_fn jit-compiles its own function.
@@ -190,18 +204,16 @@ def benchmark_filter(name: str, args: argparse.Namespace) -> dict:
     gt = datasets.load_ground_truth(config.data_dir, setting, args.views, config.background)
     views = [blur_quality.with_setting(v, setting, split) for v in sharp_views]
     entry = {'setting': setting['name'], 'parameters': blur_quality.parameters(setting),
-             'ours': evaluation.time_and_score(ours_fn, views, gt, chunk),
-             'sharp_render': evaluation.time_and_score(ours_fn, sharp_views, gt, chunk),
-             'postprocess': evaluation.time_and_score(ours_fn, sharp_views, gt, chunk,
-                                                      postprocess(setting, split, kernel)),
+             'ours': score(ours_fn, views, gt),
+             'sharp_render': score(ours_fn, sharp_views, gt),
+             'postprocess': score(ours_fn, sharp_views, gt, postprocess(setting, split, kernel)),
              'monte_carlo': {}}
     if l2_fn is not None:
-      entry['l2_loss'] = evaluation.time_and_score(l2_fn, views, gt, chunk)
+      entry['l2_loss'] = score(l2_fn, views, gt)
     if parts_fns:
-      entry[parts_key] = {k: evaluation.time_and_score(fn, views, gt, chunk)
-                          for k, fn in parts_fns.items()}
+      entry[parts_key] = {k: score(fn, views, gt) for k, fn in parts_fns.items()}
     for n, mc_fn in mc_fns.items():
-      entry['monte_carlo'][n] = evaluation.time_and_score(mc_fn, views, gt, chunk)
+      entry['monte_carlo'][n] = score(mc_fn, views, gt)
     entry.update(speedup(entry['ours'], entry['monte_carlo']))
     per_setting.append(entry)
     print(json.dumps(entry), flush=True)
@@ -223,9 +235,9 @@ def benchmark_filter(name: str, args: argparse.Namespace) -> dict:
 
 
 def mean_over(entries: list[dict], key) -> dict:
-  """Means of psnr, ssim and seconds_per_image of entries[i][key]."""
+  """Means of psnr, ssim, seconds_per_image and the TIME_KEY of entries[i][key]."""
   return {m: float(np.mean([e[key][m] for e in entries]))
-          for m in ('psnr', 'ssim', 'seconds_per_image')}
+          for m in ('psnr', 'ssim', 'seconds_per_image', TIME_KEY)}
 
 
 METHOD_LABELS = {'ours': 'ours (one evaluation)', 'postprocess': 'post-process (depth splat)',
@@ -236,7 +248,11 @@ def write_table(path: str, summary: dict) -> None:
   lines = [f'# Run time against error ({summary["machine"]})', '',
            'Mean over the settings listed, test views scored against the ground truth '
            '(8-bit sRGB). Seconds per image: median, compilation excluded. '
-           f'{"`--quick`" if summary["quick"] else "Full run"}.'
+           + (f'"x sharp": the median of each render\'s time over that of the sharp renders '
+              'timed just before and after it (the speedups compare these). '
+              if summary.get('time_key') == TIME_KEY else
+              'The speedups compare seconds (a run from before the sharp-render yardstick). ')
+           + f'{"`--quick`" if summary["quick"] else "Full run"}.'
            + (f' The whole run took {summary["wall_seconds"] / 60:.1f} minutes (loading and '
               'compilation included).' if 'wall_seconds' in summary else ''), '']
   for name, result in summary['filters'].items():
@@ -244,20 +260,18 @@ def write_table(path: str, summary: dict) -> None:
     ratio = result['speedup_vs_mc_at_equal_psnr']
     lines += [f'## {name} ({result["configs"]}, step {result["step"]}, {result["views"]} views, '
               f'settings: {", ".join(e["setting"] for e in result["settings"])})', '',
-              '| method | seconds / image | PSNR | SSIM |', '|---|---:|---:|---:|']
+              '| method | seconds / image | x sharp | PSNR | SSIM |',
+              '|---|---:|---:|---:|---:|']
+    row = lambda label, m: (f'| {label} | {m["seconds_per_image"]:.3f} | '
+                            + (f'{m[TIME_KEY]:.2f}' if TIME_KEY in m else '-')
+                            + f' | {m["psnr"]:.2f} | {m["ssim"]:.4f} |')
     for key, label in METHOD_LABELS.items():
-      if key not in means:
-        lines.append(f'| {label} | not run | | |')
-        continue
-      lines.append(f'| {label} | {means[key]["seconds_per_image"]:.3f} | '
-                   f'{means[key]["psnr"]:.2f} | {means[key]["ssim"]:.4f} |')
+      lines.append(row(label, means[key]) if key in means else f'| {label} | not run | | | |')
     parts_key, word = result['parts_key'], result['parts_word']
     for k, m in means.get(parts_key, {}).items():
-      lines.append(f'| ours, {word} in {k} parts ({k} evaluations) | '
-                   f'{m["seconds_per_image"]:.3f} | {m["psnr"]:.2f} | {m["ssim"]:.4f} |')
+      lines.append(row(f'ours, {word} in {k} parts ({k} evaluations)', m))
     for n, m in means['monte_carlo'].items():
-      lines.append(f'| Monte Carlo N = {n} | {m["seconds_per_image"]:.3f} | {m["psnr"]:.2f} | '
-                   f'{m["ssim"]:.4f} |')
+      lines.append(row(f'Monte Carlo N = {n}', m))
     lines += ['', f'**speedup_vs_mc_at_equal_psnr: '
                   f'{"null" if ratio is None else f"{ratio:.1f}x"}**'
                   + (f' ({result["reason"]})' if result.get('reason') else ''), '']
@@ -285,17 +299,17 @@ def write_plot(path: str, summary: dict) -> None:
   for ax, (name, result) in zip(axes[0], panels.items()):
     means = result['mean']
     mc = means['monte_carlo']
-    ax.plot([m['seconds_per_image'] for m in mc.values()], [m['psnr'] for m in mc.values()],
+    ax.plot([m[TIME_KEY] for m in mc.values()], [m['psnr'] for m in mc.values()],
             'o-', color='C0', label='Monte Carlo, N = ' + ', '.join(str(n) for n in mc))
     for key, (marker, colour, size) in markers.items():
       if key not in means:
         continue
-      ax.plot([means[key]['seconds_per_image']], [means[key]['psnr']], marker, color=colour,
+      ax.plot([means[key][TIME_KEY]], [means[key]['psnr']], marker, color=colour,
               markersize=size, label=METHOD_LABELS[key], linestyle='none')
     parts = means.get(result['parts_key'], {})
     if parts:
       points = [means['ours']] + list(parts.values())
-      ax.plot([p['seconds_per_image'] for p in points], [p['psnr'] for p in points], '*--',
+      ax.plot([p[TIME_KEY] for p in points], [p['psnr'] for p in points], '*--',
               color='C4', markersize=10,
               label=f'ours, {result["parts_word"]} in 1, '
               + ', '.join(map(str, parts)) + ' parts')
@@ -303,10 +317,11 @@ def write_plot(path: str, summary: dict) -> None:
     if ratio is not None:
       ax.axhline(means['ours']['psnr'], color='C3', lw=0.5, ls=':')
       ax.annotate(f'{ratio:.0f}x faster than MC\nat equal PSNR',
-                  (means['ours']['seconds_per_image'], means['ours']['psnr']),
+                  (means['ours'][TIME_KEY], means['ours']['psnr']),
                   textcoords='offset points', xytext=(10, -30), fontsize=8)
     ax.set_xscale('log')
-    ax.set_xlabel('seconds per image (log)')
+    ax.set_xlabel('time per image, in sharp renders timed alongside (log; a sharp render: '
+                  f'{means["sharp_render"]["seconds_per_image"]:.2f} s)', fontsize=8)
     ax.set_ylabel('PSNR vs ground truth (dB)')
     ax.set_title(f'{name}: mean of {len(result["settings"])} settings', fontsize=9)
     ax.grid(alpha=0.3)
@@ -320,6 +335,7 @@ def main() -> None:
   args = parse_args()
   start = time.monotonic()
   summary = {'name': args.name, 'quick': args.quick, 'machine': render_command.machine_name(),
+             'time_key': TIME_KEY,
              'filters': {name: benchmark_filter(name, args) for name in args.filters.split(',')}}
   summary['wall_seconds'] = time.monotonic() - start
   benchmark_io.write_results(args.name, summary, write_table, write_plot)

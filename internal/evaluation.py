@@ -54,7 +54,8 @@ def time_and_score(
     render_fn: Callable[[camera_utils.Rays], dict], views: list[camera_utils.Rays],
     references: list[np.ndarray], chunk_size: int,
     finish: Callable[[dict, int], np.ndarray] | None = None,
-    renders: list | None = None) -> dict[str, float]:
+    renders: list | None = None,
+    yardstick: Callable[[], float] | None = None) -> dict[str, float]:
   """Renders views, scores them against references and times them.
 
   Args:
@@ -66,16 +67,27 @@ def time_and_score(
       part of the render; by default the rendering's 'rgb'.
     renders: if given, each view's scored linear RGB [H, W, 3] is appended to it (for figures
       of exactly what was scored).
+    yardstick: optional, already compiled reference job returning the seconds it took (e.g.
+      a sharp render of the same model), run after every render, so that each timing is read
+      against the yardstick timed just before and just after it: methods timed minutes apart
+      on a machine whose speed drifts compare by their ratios to it, not by their seconds.
 
   Returns:
     Mean 'psnr' and 'ssim' over the views, each view's 'psnr_per_view', and the median
     'seconds_per_image' over the renders after the first (whose time includes compilation):
     the views after the first and repeats of the last view (`MIN_TIMINGS`,
-    `MIN_TIMING_SECONDS`); 'timed_renders', how many renders that median is over.
+    `MIN_TIMING_SECONDS`); 'timed_renders', how many renders that median is over. With a
+    yardstick also 'yardstick_ratio', the median over those renders of their seconds over the
+    mean of the yardstick's seconds on either side, and 'yardstick_seconds', the median of
+    the yardstick's own timings.
   """
-  timed_render = lambda rays, index: _timed_render(render_fn, rays, chunk_size, finish, index)
+  def timed_render(rays, index):
+    rgb, elapsed = _timed_render(render_fn, rays, chunk_size, finish, index)
+    if yardstick is not None:
+      yardstick_seconds.append(yardstick())
+    return rgb, elapsed
 
-  metrics, seconds = [], []
+  metrics, seconds, yardstick_seconds = [], [], []
   for index, (rays, reference) in enumerate(zip(views, references)):
     rgb, elapsed = timed_render(rays, index)
     seconds.append(elapsed)
@@ -85,11 +97,17 @@ def time_and_score(
   timings = seconds[1:]
   while len(timings) < MIN_TIMINGS and sum(timings) < MIN_TIMING_SECONDS:
     timings.append(timed_render(views[-1], len(views) - 1)[1])
-  return {'psnr': float(np.mean([m['psnr'] for m in metrics])),
-          'ssim': float(np.mean([m['ssim'] for m in metrics])),
-          'psnr_per_view': [float(m['psnr']) for m in metrics],
-          'seconds_per_image': float(np.median(timings)),
-          'timed_renders': len(timings)}
+  scores = {'psnr': float(np.mean([m['psnr'] for m in metrics])),
+            'ssim': float(np.mean([m['ssim'] for m in metrics])),
+            'psnr_per_view': [float(m['psnr']) for m in metrics],
+            'seconds_per_image': float(np.median(timings)),
+            'timed_renders': len(timings)}
+  if yardstick is not None:
+    # Timing i is of render i + 1; yardstick_seconds[k] was taken right after render k.
+    around = 0.5 * (np.array(yardstick_seconds[:-1]) + np.array(yardstick_seconds[1:]))
+    scores['yardstick_ratio'] = float(np.median(np.array(timings) / around))
+    scores['yardstick_seconds'] = float(np.median(yardstick_seconds))
+  return scores
 
 
 def _timed_render(render_fn: Callable[[camera_utils.Rays], dict], rays: camera_utils.Rays,
@@ -118,11 +136,16 @@ def interleaved_time_ratio(
   'seconds_a' / 'seconds_b' the medians of each. (Taken minutes apart, the ratio of one
   model's one-evaluation and sharp renders read 1.02 in one run and 1.16 in another here.)
   """
-  seconds = lambda render_fn, rays: _timed_render(render_fn, rays, chunk_size)[1]
-  seconds(render_a, rays_a)
-  seconds(render_b, rays_b)
-  return alternating_ratio(lambda: seconds(render_a, rays_a), lambda: seconds(render_b, rays_b),
-                           rounds)
+  render_seconds(render_a, rays_a, chunk_size)
+  render_seconds(render_b, rays_b, chunk_size)
+  return alternating_ratio(lambda: render_seconds(render_a, rays_a, chunk_size),
+                           lambda: render_seconds(render_b, rays_b, chunk_size), rounds)
+
+
+def render_seconds(render_fn: Callable[[camera_utils.Rays], dict], rays: camera_utils.Rays,
+                   chunk_size: int) -> float:
+  """The seconds one render of a view [H, W, ...] takes (the caller compiles it first)."""
+  return _timed_render(render_fn, rays, chunk_size)[1]
 
 
 def alternating_ratio(seconds_a: Callable[[], float], seconds_b: Callable[[], float],

@@ -244,7 +244,16 @@ def make_render_fn(model: models.Model, params) -> Callable[[camera_utils.Rays],
   """Deterministic rendering of a chunk of rays, one evaluation per pixel: NeRF-level rgb,
   depth and acc. Filter parameters are read from the rays; rays that carry none for a filter
   are rendered with its identity (sharp) parameters, and none of its blur is traced."""
-  return jax.jit(functools.partial(_render_once, model, params))
+  return functools.partial(compiled_render(model), params)
+
+
+@functools.lru_cache(maxsize=16)  # Bounds the compiled programs kept.
+def compiled_render(model: models.Model) -> Callable:
+  """The jitted (params, rays) -> one-evaluation render of `make_render_fn`, one per model
+  (params an argument, not a constant baked into the program): every render function of a
+  model, whatever its params, shares the compilation. `.lower(params, rays)` gives XLA's view
+  of it (benchmarks/cost_of_features.py)."""
+  return jax.jit(functools.partial(_render_once, model))
 
 
 def _render_once(model: models.Model, params, rays: camera_utils.Rays) -> dict:
@@ -318,20 +327,36 @@ def make_monte_carlo_render_fn(
   then renders it with the model's filters at their identity (the sharp model); rgb is averaged
   in linear RGB, depth and acc too.
   """
-  @jax.jit
-  def one_sample(rays, key):
-    rays = filters_lib.perturb_in_order(kernel_filters, key, rays)
-    rays = rays.replace(**{f.field: None for f in model.filters})  # The sharp model.
-    out = model.apply({'params': params}, None, rays, 1.0)[-1]
-    return {k: out[k] for k in ('rgb', 'depth', 'acc')}
-
+  move = _compiled_sharp_perturbation(model, tuple(kernel_filters))
+  render = compiled_render(model)
   calls = itertools.count()  # A fresh key per chunk, so chunks do not share lens samples.
 
   def render_fn(rays):
     key = jax.random.fold_in(jax.random.PRNGKey(seed), next(calls))
-    outs = [one_sample(rays, jax.random.fold_in(key, k)) for k in range(num_samples)]
+    outs = [render(params, move(jax.random.fold_in(key, k), rays)) for k in range(num_samples)]
     return jax.tree_util.tree_map(lambda *xs: sum(xs) / num_samples, *outs)
   return render_fn
+
+
+def clear_compiled_renders() -> None:
+  """Forgets the shared compilations of render functions (the next call of each traces anew)."""
+  compiled_render.cache_clear()
+  _compiled_sharp_perturbation.cache_clear()
+
+
+@functools.lru_cache(maxsize=16)  # Bounds the compiled programs kept.
+def _compiled_sharp_perturbation(model: models.Model, kernel_filters: tuple) -> Callable:
+  """(key, rays) -> the rays moved by one draw of each kernel filter, without the model's
+  filter parameters (so they render sharp), jit-compiled once per model and kernel.
+
+  A program apart from the render's: compiled into one program with it, XLA on CPU made each
+  depth-of-field sample take 1.38x the render of the same moved rays (timed alternately, 7
+  rounds), the perturbation itself taking 1.7 ms of it."""
+  @jax.jit
+  def move(key, rays):
+    rays = filters_lib.perturb_in_order(kernel_filters, key, rays)
+    return rays.replace(**{f.field: None for f in model.filters})
+  return move
 
 
 def construct_model(config: configs.Config, split: datasets.SceneSplit) -> models.Model:

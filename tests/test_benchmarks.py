@@ -24,10 +24,12 @@ from internal import errors  # noqa: E402
 
 def test_speedup_interpolates_monte_carlo_in_log_time():
   # MC: 30 dB at 1 s, 34 dB at 4 s. Ours 32 dB at 0.1 s: MC needs exp(mean of logs) = 2 s.
-  mc = {1: {'psnr': 30.0, 'seconds_per_image': 1.0}, 4: {'psnr': 34.0, 'seconds_per_image': 4.0}}
-  result = time_vs_error.speedup({'psnr': 32.0, 'seconds_per_image': 0.1}, mc)
+  # Times in sharp renders (the key the benchmark compares); seconds are not what it reads.
+  point = lambda psnr, time: {'psnr': psnr, time_vs_error.TIME_KEY: time, 'seconds_per_image': 7.0}
+  mc = {1: point(30.0, 1.0), 4: point(34.0, 4.0)}
+  result = time_vs_error.speedup(point(32.0, 0.1), mc)
   assert result['speedup_vs_mc_at_equal_psnr'] == pytest.approx(20.0)
-  never = time_vs_error.speedup({'psnr': 35.0, 'seconds_per_image': 0.1}, mc)
+  never = time_vs_error.speedup(point(35.0, 0.1), mc)
   assert never['speedup_vs_mc_at_equal_psnr'] is None and '> 40x' in never['reason']
 
 
@@ -187,10 +189,8 @@ def test_latest_tables_replaces_only_the_marked_section(tmp_path):
 
 def test_benchmarks_readme_holds_the_latest_tables():
   """benchmarks/README.md's tables section is the committed results (latest_tables.py --check)."""
-  with open(latest_tables.README) as f:
-    readme = f.read()
-  assert latest_tables.with_tables(readme, latest_tables.tables_section()) == readme, (
-      'run python benchmarks/latest_tables.py')
+  readme, latest = latest_tables.readme_and_latest()
+  assert latest == readme, 'run python benchmarks/latest_tables.py'
 
 
 def test_occupied_segment_holds_the_asked_mass_of_the_weights():

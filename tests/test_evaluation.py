@@ -110,6 +110,41 @@ def test_time_and_score_times_repeats_after_compilation(monkeypatch):
   assert scores['seconds_per_image'] == pytest.approx(0.1)
 
 
+def test_time_and_score_reads_each_render_against_the_yardstick_around_it(monkeypatch):
+  rng = np.random.default_rng(3)
+  views = [_random_view(rng) for _ in range(3)]
+  references = [rng.uniform(size=(4, 5, 3)) for _ in range(3)]
+  clock = _FakeClock()
+  monkeypatch.setattr(evaluation, 'time', clock)
+  # A render costs 3 yardsticks; the machine runs at half speed from the fourth job on.
+  order = []
+  slowdown = lambda: 1.0 if len(order) < 4 else 2.0
+  def render_fn(rays):
+    clock.now += 5.0 if not order else 0.3 * slowdown()
+    order.append('render')
+    return {'rgb': rays.origins}
+  def yardstick():
+    seconds = 0.1 * slowdown()
+    order.append('yardstick')
+    return seconds
+  scores = evaluation.time_and_score(render_fn, views, references, chunk_size=20,
+                                     yardstick=yardstick)
+  # Every render (the compiling one and the repeat of the last view included) is followed by
+  # the yardstick.
+  assert order == ['render', 'yardstick'] * 4
+  # Timings 0.3, 0.6, 0.6 s; yardsticks 0.1, 0.1, 0.2, 0.2 s. Read against the yardsticks
+  # around them: 3, 4 (the change of speed fell within) and 3, median 3, the renders' true
+  # cost; the raw seconds read 0.6 s, the speed of the slow spell.
+  assert scores['timed_renders'] == 3
+  assert scores['seconds_per_image'] == pytest.approx(0.6)
+  assert scores['yardstick_ratio'] == pytest.approx(3.0)
+  assert scores['yardstick_seconds'] == pytest.approx(0.15)
+  # Without a yardstick nothing else runs and no ratio is claimed.
+  order.clear()
+  assert 'yardstick_ratio' not in evaluation.time_and_score(render_fn, views, references, 20)
+  assert 'yardstick' not in order
+
+
 def test_interleaved_time_ratio_alternates_after_compiling_each(monkeypatch):
   rng = np.random.default_rng(2)
   view = _random_view(rng)

@@ -94,6 +94,31 @@ def test_aperture_changes_the_render_and_zero_aperture_equals_the_monte_carlo_sh
   assert np.abs(np.asarray(blurred) - np.asarray(sharp)).max() > 1e-4
 
 
+def test_render_functions_of_one_model_share_a_compilation_and_keep_their_own_params(
+    lens, monkeypatch):
+  """params are an argument of the shared compiled program, not a constant baked into it: two
+  models' worth of params through one compilation give each its own render, and Monte Carlo
+  with any sample count or seed traces its one sample once."""
+  rays = _rays(16).replace(lens=np.broadcast_to(np.float32([3.0, 0.2]), (16, 2)))
+  model = models.Model(num_prop_samples=8, num_nerf_samples=4, filters=(lens,))
+  init = lambda seed: model.init(jax.random.PRNGKey(seed), None, rays, 1.0)['params']
+  params_a, params_b = init(0), init(1)
+  train_utils.clear_compiled_renders()
+  traces = []
+  original = filters.perturb_in_order
+  monkeypatch.setattr(filters, 'perturb_in_order',
+                      lambda *args: traces.append(1) or original(*args))
+  for params in (params_a, params_b):
+    direct = model.apply({'params': params}, None, rays, 1.0)[-1]['rgb']
+    np.testing.assert_allclose(train_utils.make_render_fn(model, params)(rays)['rgb'], direct,
+                               atol=1e-6)
+  mc = [train_utils.make_monte_carlo_render_fn(model, p, (lens,), n, seed=1)(rays)['rgb']
+        for p, n in ((params_a, 1), (params_a, 2), (params_b, 1))]
+  assert len(traces) == 1
+  # The same sample (seed, N = 1) through the other params: another render.
+  assert np.abs(np.asarray(mc[0]) - np.asarray(mc[2])).max() > 1e-4
+
+
 def test_dof_config_builds_a_lens_model(blender_scene):
   from internal import datasets
   config = configs.load_config(['configs/dof.gin'], [f"Config.data_dir = '{blender_scene}'"])
@@ -490,8 +515,10 @@ def test_rays_without_filter_parameters_trace_no_blur_and_render_the_identity(
                        blurred_view_density=blurred_view_density)
   identity = motion.identity_params(lens.identity_params(rays))
   params = model.init(jax.random.PRNGKey(0), None, identity, 1.0)['params']
+  # Render functions share one compilation per model; an equal model of another test may
+  # already have traced these rays, and tracing is what this test watches.
+  train_utils.clear_compiled_renders()
   render_fn = lambda r: np.asarray(train_utils.make_render_fn(model, params)(r)['rgb'])
-  explicit = render_fn(identity)
   called = []
   for kind in (filters.LensFilter, filters.MotionFilter):
     original = kind.covariance
@@ -499,10 +526,11 @@ def test_rays_without_filter_parameters_trace_no_blur_and_render_the_identity(
       called.append(type(self).__name__)
       return original(self, *args)
     monkeypatch.setattr(kind, 'covariance', spy)
+  explicit = render_fn(identity)
+  assert sorted(set(called)) == ['LensFilter', 'MotionFilter']
+  called.clear()
   np.testing.assert_allclose(render_fn(rays), explicit, atol=1e-6)
   assert called == []
-  render_fn(identity)
-  assert sorted(set(called)) == ['LensFilter', 'MotionFilter']
   # One filter at its identity, the other blurring: only the blurring one's covariance.
   called.clear()
   render_fn(rays.replace(lens=np.broadcast_to(np.float32([3.0, 0.2]), (32, 2))))
