@@ -6,7 +6,6 @@ all-reduce. Multi-host runs use the same code after `jax.distributed.initialize(
 """
 
 import functools
-import itertools
 from typing import Any, Callable
 
 import flax
@@ -325,17 +324,29 @@ def make_monte_carlo_render_fn(
 
   Each sample moves every ray by each of `kernel_filters` (with the parameters the rays carry),
   then renders it with the model's filters at their identity (the sharp model); rgb is averaged
-  in linear RGB, depth and acc too.
+  in linear RGB, depth and acc too. The samples of a chunk are drawn from `seed` and the
+  chunk's rays (`rays_digest`): chunks do not share lens points or exposure times, and the same
+  rays give the same render however often, or after whatever else, they are rendered.
   """
   move = _compiled_sharp_perturbation(model, tuple(kernel_filters))
   render = compiled_render(model)
-  calls = itertools.count()  # A fresh key per chunk, so chunks do not share lens samples.
 
   def render_fn(rays):
-    key = jax.random.fold_in(jax.random.PRNGKey(seed), next(calls))
+    key = jax.random.fold_in(jax.random.PRNGKey(seed), rays_digest(rays.origins, rays.directions))
     outs = [render(params, move(jax.random.fold_in(key, k), rays)) for k in range(num_samples)]
     return jax.tree_util.tree_map(lambda *xs: sum(xs) / num_samples, *outs)
   return render_fn
+
+
+@jax.jit
+def rays_digest(origins: jax.Array, directions: jax.Array) -> jax.Array:
+  """A uint32 of the rays' float32 bits (origins and directions [..., 3]), each position
+  weighted by its own odd multiplier: equal for equal rays, and almost surely different for
+  different ones (a change of one bit of one ray changes it)."""
+  bits = jax.lax.bitcast_convert_type(
+      jnp.concatenate([origins, directions], -1).astype(jnp.float32), jnp.uint32).ravel()
+  weights = jnp.arange(bits.size, dtype=jnp.uint32) * jnp.uint32(2) + jnp.uint32(2654435761)
+  return jnp.sum(bits * weights, dtype=jnp.uint32)
 
 
 def clear_compiled_renders() -> None:

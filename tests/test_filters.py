@@ -119,6 +119,29 @@ def test_render_functions_of_one_model_share_a_compilation_and_keep_their_own_pa
   assert np.abs(np.asarray(mc[0]) - np.asarray(mc[2])).max() > 1e-4
 
 
+def test_monte_carlo_draws_its_samples_from_the_rays_not_from_how_often_it_was_called(lens):
+  """The same rays give the same Monte Carlo render whatever was rendered before (a benchmark's
+  timing repeats must not change its scores); other rays get other lens points."""
+  rays = _rays(16).replace(lens=np.broadcast_to(np.float32([3.0, 0.2]), (16, 2)))
+  other = _rays(16, seed=1).replace(lens=rays.lens)
+  model = models.Model(num_prop_samples=8, num_nerf_samples=4, filters=(lens,))
+  params = model.init(jax.random.PRNGKey(0), None, rays, 1.0)['params']
+  mc = train_utils.make_monte_carlo_render_fn(model, params, (lens,), 2, seed=5)
+  first = np.asarray(mc(rays)['rgb'])
+  mc(other)
+  np.testing.assert_array_equal(np.asarray(mc(rays)['rgb']), first)
+  np.testing.assert_array_equal(np.asarray(train_utils.make_monte_carlo_render_fn(
+      model, params, (lens,), 2, seed=5)(rays)['rgb']), first)
+  # One bit of one ray's origin is another digest, so other samples.
+  nudged = np.asarray(rays.origins).copy()
+  nudged[3, 1] = np.nextafter(nudged[3, 1], np.float32(np.inf))
+  digest = lambda o: int(train_utils.rays_digest(o, rays.directions))
+  assert digest(nudged) != digest(rays.origins)
+  assert digest(rays.origins) == digest(np.asarray(rays.origins).copy())
+  assert np.abs(np.asarray(train_utils.make_monte_carlo_render_fn(
+      model, params, (lens,), 2, seed=6)(rays)['rgb']) - first).max() > 1e-5
+
+
 def test_dof_config_builds_a_lens_model(blender_scene):
   from internal import datasets
   config = configs.load_config(['configs/dof.gin'], [f"Config.data_dir = '{blender_scene}'"])
