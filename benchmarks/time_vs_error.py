@@ -152,21 +152,21 @@ def time_to_reach(target: float, seconds: list[float], psnrs: list[float]) -> fl
 TIME_KEY = 'yardstick_ratio'
 
 
-def speedup(ours: dict, mc: dict[int, dict], time_key: str = TIME_KEY) -> dict:
+def speedup(ours: dict, mc: dict[int, dict]) -> dict:
   """speedup_vs_mc_at_equal_psnr (or None and a reason) of our point against an MC curve, each
-  point's time being its `time_key`."""
+  point's time being its TIME_KEY."""
   ns = sorted(mc)
-  needed = time_to_reach(ours['psnr'], [mc[n][time_key] for n in ns],
+  needed = time_to_reach(ours['psnr'], [mc[n][TIME_KEY] for n in ns],
                          [mc[n]['psnr'] for n in ns])
   if needed is None:
     best = max(ns, key=lambda n: mc[n]['psnr'])
     return {'speedup_vs_mc_at_equal_psnr': None,
             'reason': f'Monte Carlo never reaches our {ours["psnr"]:.2f} dB (best: '
                       f'{mc[best]["psnr"]:.2f} dB with N = {best}); speedup > '
-                      f'{mc[ns[-1]][time_key] / ours[time_key]:.0f}x'}
+                      f'{mc[ns[-1]][TIME_KEY] / ours[TIME_KEY]:.0f}x'}
   reached_at_first = mc[ns[0]]['psnr'] >= ours['psnr']
-  return {'speedup_vs_mc_at_equal_psnr': needed / ours[time_key],
-          f'mc_{time_key}_at_our_psnr': needed,
+  return {'speedup_vs_mc_at_equal_psnr': needed / ours[TIME_KEY],
+          f'mc_{TIME_KEY}_at_our_psnr': needed,
           'reason': (f'Monte Carlo with N = {ns[0]} already reaches our PSNR (the ratio is an '
                      'upper bound)') if reached_at_first else None}
 

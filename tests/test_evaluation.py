@@ -87,12 +87,18 @@ def _fake_render_fn(clock: _FakeClock, first_seconds: float, later_seconds: floa
   return render_fn, calls
 
 
-def test_time_and_score_times_repeats_after_compilation(monkeypatch):
-  rng = np.random.default_rng(1)
-  views = [_random_view(rng) for _ in range(2)]
-  references = [rng.uniform(size=(4, 5, 3)) for _ in range(2)]
+def _timed_setup(monkeypatch, seed: int, num_views: int):
+  """Random views [4, 5] and references, and a fake clock standing in for evaluation's time."""
+  rng = np.random.default_rng(seed)
+  views = [_random_view(rng) for _ in range(num_views)]
+  references = [rng.uniform(size=(4, 5, 3)) for _ in range(num_views)]
   clock = _FakeClock()
   monkeypatch.setattr(evaluation, 'time', clock)
+  return views, references, clock
+
+
+def test_time_and_score_times_repeats_after_compilation(monkeypatch):
+  views, references, clock = _timed_setup(monkeypatch, seed=1, num_views=2)
   render_fn, calls = _fake_render_fn(clock, 5.0, 0.1)
   scores = evaluation.time_and_score(render_fn, views, references, chunk_size=20)
   # The second view and two repeats of it are timed; the first view's compilation is not.
@@ -111,11 +117,7 @@ def test_time_and_score_times_repeats_after_compilation(monkeypatch):
 
 
 def test_time_and_score_reads_each_render_against_the_yardstick_around_it(monkeypatch):
-  rng = np.random.default_rng(3)
-  views = [_random_view(rng) for _ in range(3)]
-  references = [rng.uniform(size=(4, 5, 3)) for _ in range(3)]
-  clock = _FakeClock()
-  monkeypatch.setattr(evaluation, 'time', clock)
+  views, references, clock = _timed_setup(monkeypatch, seed=3, num_views=3)
   # A render costs 3 yardsticks; the machine runs at half speed from the fourth job on.
   order = []
   slowdown = lambda: 1.0 if len(order) < 4 else 2.0
