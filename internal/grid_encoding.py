@@ -54,10 +54,14 @@ rank-one Sigma - h I places the points at mu + sqrt(r) d u_k0 (the Cholesky fact
 times the offsets' first coordinates), so K points along a streak need K distinct, evenly spread
 coordinates. K = 12: the 12-point set, evenly spaced on its first and third axes by
 construction. K = 6: +-sqrt(3) e_i turned by a fixed rotation (`ROTATED_OFFSETS_ROTVEC`) so that
-every axis sees 6 distinct, evenly spread positions (near the midpoints of 6 equal bins of the
-box the exposure sweeps) instead of 2 at the ends and 4 at the centre. Levels finer than the
-points' spacing would show K copies of their detail along a long streak, so the level
-attenuation also covers the variance each point stands for, tr(Sigma - h I) / (K^2 - 1)
+every axis sees 6 distinct positions instead of 2 at the ends and 4 at the centre. They are only
+roughly even (+-0.50, 0.79, 1.46 on the first axis, where the midpoints of 6 equal bins of the
+box a constant-velocity exposure sweeps are +-0.29, 0.88, 1.46; no rotation makes all three
+axes even). Points evenly spaced along the spread's principal axis average such box streaks
+with 0.30-0.58 of this layout's RMS error, but a motion model trained so scored within the
+retraining spread of this one (branch exp/principal-layout; README, "Camera motion blur").
+Levels finer than the points' spacing would show K copies of their detail along a long streak,
+so the level attenuation also covers the variance each point stands for, tr(Sigma - h I) / (K^2 - 1)
 (`spacing_variance_fraction`: a box of the points' spacing, for K evenly spaced values of unit
 second moment): s2 = h + tr(Sigma - h I) / (K^2 - 1).
 

@@ -459,6 +459,9 @@ def test_rotated_offsets_keep_the_moments_and_spread_every_axis():
     values = np.sort(u[:, axis])
     assert np.diff(values).min() > 0.25  # 6 distinct positions (axis offsets: 3, 4 at 0) ...
     assert np.abs(values).max() < 1.65   # ... inside the +-sqrt(3) of a uniform's support.
+  # Only roughly even, as the module docstring says: the first axis against the 6 evenly spaced
+  # values of unit second moment, +-(1, 3, 5) sqrt(3 / 35) = +-0.29, 0.88, 1.46.
+  np.testing.assert_allclose(np.sort(np.abs(u[:, 0]))[::2], [0.50, 0.79, 1.46], atol=0.005)
 
 
 def test_twelve_offsets_keep_the_moments_and_space_every_axis_evenly():
