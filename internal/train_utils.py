@@ -263,14 +263,16 @@ def _render_once(model: models.Model, params, rays: camera_utils.Rays) -> dict:
 
 def _weighted_parts_render_fn(model: models.Model, params, part: Callable, part_args: list,
                               weights) -> Callable[[camera_utils.Rays], dict]:
-  """Renders `part(rays, arg)` for each arg in one evaluation each (one compilation) and
-  averages the outputs (rgb in linear RGB, depth, acc) with `weights` (sum 1)."""
-  @jax.jit
-  def one_part(rays, arg):
-    return _render_once(model, params, part(rays, arg))
+  """Renders `part(rays, arg)` for each arg in one evaluation each and averages the outputs
+  (rgb in linear RGB, depth, acc) with `weights` (sum 1). As for Monte Carlo, each part's rays
+  are made by a jitted program of their own (one compilation for every arg) and rendered by the
+  model's shared render (`compiled_render`), which the one-evaluation render of such rays
+  compiles too."""
+  move = jax.jit(part)
+  render = compiled_render(model)
 
   def render_fn(rays):
-    outs = [one_part(rays, arg) for arg in part_args]
+    outs = [render(params, move(rays, arg)) for arg in part_args]
     return jax.tree_util.tree_map(
         lambda *xs: sum(float(w) * x for w, x in zip(weights, xs)), *outs)
   return render_fn

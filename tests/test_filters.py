@@ -119,6 +119,26 @@ def test_render_functions_of_one_model_share_a_compilation_and_keep_their_own_pa
   assert np.abs(np.asarray(mc[0]) - np.asarray(mc[2])).max() > 1e-4
 
 
+def test_aperture_parts_render_through_the_one_evaluation_renders_compilation(lens, monkeypatch):
+  """Parts renders trace no model of their own (their rays carry the same fields as a blurred
+  one-evaluation render's) and keep their own params."""
+  rays = _rays(16).replace(lens=np.broadcast_to(np.float32([3.0, 0.2]), (16, 2)))
+  model = models.Model(num_prop_samples=8, num_nerf_samples=4, filters=(lens,))
+  init = lambda seed: model.init(jax.random.PRNGKey(seed), None, rays, 1.0)['params']
+  params_a, params_b = init(0), init(1)
+  train_utils.clear_compiled_renders()
+  traces = []
+  original = train_utils._render_once
+  monkeypatch.setattr(train_utils, '_render_once',
+                      lambda *args: traces.append(1) or original(*args))
+  train_utils.make_render_fn(model, params_a)(rays)
+  parts_a, parts_b = (train_utils.make_aperture_parts_render_fn(model, params, 4)(rays)['rgb']
+                      for params in (params_a, params_b))
+  assert len(traces) == 1
+  assert np.abs(np.asarray(parts_a) - np.asarray(parts_b)).max() > 1e-4
+  train_utils.clear_compiled_renders()  # Later tests get the unspied render.
+
+
 def test_monte_carlo_draws_its_samples_from_the_rays_not_from_how_often_it_was_called(lens):
   """The same rays give the same Monte Carlo render whatever was rendered before (a benchmark's
   timing repeats must not change its scores); other rays get other lens points."""
