@@ -81,8 +81,9 @@ def parse_args() -> argparse.Namespace:
   parser = argparse.ArgumentParser(description=__doc__,
                                    formatter_class=argparse.RawDescriptionHelpFormatter)
   parser.add_argument('--quick', action='store_true',
-                      help='two settings per filter, 2 views, N up to 32 (CPU: about 12 minutes; '
-                      'Monte Carlo 64 would add 40%%: --mc 1,2,4,8,16,32,64)')
+                      help='two settings per filter, 2 views, N up to 32 (2-core CPU: 13-15 '
+                      'minutes on its slow days; Monte Carlo 64 would add 40%%: '
+                      '--mc 1,2,4,8,16,32,64)')
   parser.add_argument('--filters', default='dof,motion')
   parser.add_argument('--mc', default=None, help='Monte Carlo samples per pixel, e.g. 1,2,4')
   parser.add_argument('--views', type=int, default=None, help='test views scored (>= 2)')

@@ -94,20 +94,32 @@ def test_aperture_changes_the_render_and_zero_aperture_equals_the_monte_carlo_sh
   assert np.abs(np.asarray(blurred) - np.asarray(sharp)).max() > 1e-4
 
 
+def _lens_model_and_two_param_sets(lens) -> tuple:
+  """Blurred rays [16], a lens model and two of its parameter sets; the shared render
+  compilations are forgotten (an equal model of another test may have traced these rays, and
+  tracing is what the callers watch)."""
+  rays = _rays(16).replace(lens=np.broadcast_to(np.float32([3.0, 0.2]), (16, 2)))
+  model = models.Model(num_prop_samples=8, num_nerf_samples=4, filters=(lens,))
+  init = lambda seed: model.init(jax.random.PRNGKey(seed), None, rays, 1.0)['params']
+  train_utils.clear_compiled_renders()
+  return rays, model, init(0), init(1)
+
+
+def _count_calls(monkeypatch, owner, name: str) -> list:
+  """Wraps owner.name so that each call (under jit: each trace) appends to the returned list."""
+  calls = []
+  original = getattr(owner, name)
+  monkeypatch.setattr(owner, name, lambda *args: calls.append(1) or original(*args))
+  return calls
+
+
 def test_render_functions_of_one_model_share_a_compilation_and_keep_their_own_params(
     lens, monkeypatch):
   """params are an argument of the shared compiled program, not a constant baked into it: two
   models' worth of params through one compilation give each its own render, and Monte Carlo
   with any sample count or seed traces its one sample once."""
-  rays = _rays(16).replace(lens=np.broadcast_to(np.float32([3.0, 0.2]), (16, 2)))
-  model = models.Model(num_prop_samples=8, num_nerf_samples=4, filters=(lens,))
-  init = lambda seed: model.init(jax.random.PRNGKey(seed), None, rays, 1.0)['params']
-  params_a, params_b = init(0), init(1)
-  train_utils.clear_compiled_renders()
-  traces = []
-  original = filters.perturb_in_order
-  monkeypatch.setattr(filters, 'perturb_in_order',
-                      lambda *args: traces.append(1) or original(*args))
+  rays, model, params_a, params_b = _lens_model_and_two_param_sets(lens)
+  traces = _count_calls(monkeypatch, filters, 'perturb_in_order')
   for params in (params_a, params_b):
     direct = model.apply({'params': params}, None, rays, 1.0)[-1]['rgb']
     np.testing.assert_allclose(train_utils.make_render_fn(model, params)(rays)['rgb'], direct,
@@ -122,15 +134,8 @@ def test_render_functions_of_one_model_share_a_compilation_and_keep_their_own_pa
 def test_aperture_parts_render_through_the_one_evaluation_renders_compilation(lens, monkeypatch):
   """Parts renders trace no model of their own (their rays carry the same fields as a blurred
   one-evaluation render's) and keep their own params."""
-  rays = _rays(16).replace(lens=np.broadcast_to(np.float32([3.0, 0.2]), (16, 2)))
-  model = models.Model(num_prop_samples=8, num_nerf_samples=4, filters=(lens,))
-  init = lambda seed: model.init(jax.random.PRNGKey(seed), None, rays, 1.0)['params']
-  params_a, params_b = init(0), init(1)
-  train_utils.clear_compiled_renders()
-  traces = []
-  original = train_utils._render_once
-  monkeypatch.setattr(train_utils, '_render_once',
-                      lambda *args: traces.append(1) or original(*args))
+  rays, model, params_a, params_b = _lens_model_and_two_param_sets(lens)
+  traces = _count_calls(monkeypatch, train_utils, '_render_once')
   train_utils.make_render_fn(model, params_a)(rays)
   parts_a, parts_b = (train_utils.make_aperture_parts_render_fn(model, params, 4)(rays)['rgb']
                       for params in (params_a, params_b))
