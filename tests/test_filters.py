@@ -147,10 +147,8 @@ def test_aperture_parts_render_through_the_one_evaluation_renders_compilation(le
 def test_monte_carlo_draws_its_samples_from_the_rays_not_from_how_often_it_was_called(lens):
   """The same rays give the same Monte Carlo render whatever was rendered before (a benchmark's
   timing repeats must not change its scores); other rays get other lens points."""
-  rays = _rays(16).replace(lens=np.broadcast_to(np.float32([3.0, 0.2]), (16, 2)))
+  rays, model, params, _ = _lens_model_and_two_param_sets(lens)
   other = _rays(16, seed=1).replace(lens=rays.lens)
-  model = models.Model(num_prop_samples=8, num_nerf_samples=4, filters=(lens,))
-  params = model.init(jax.random.PRNGKey(0), None, rays, 1.0)['params']
   mc = train_utils.make_monte_carlo_render_fn(model, params, (lens,), 2, seed=5)
   first = np.asarray(mc(rays)['rgb'])
   mc(other)
