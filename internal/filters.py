@@ -30,8 +30,6 @@ from internal import ipe_filters
 from internal import se3_blur
 
 Rays = camera_utils.Rays
-# The motion prior's magnitudes are log-uniform in [scale / MOTION_PRIOR_RANGE, scale].
-MOTION_PRIOR_RANGE = 50.0
 
 
 class Filter(Protocol):
@@ -166,15 +164,20 @@ class MotionFilter(_SceneBoundFilter):
     sharp_fraction: fraction of training rays set to the identity filter (no motion). The
       prior's own draws lack both motions with probability 1/9 (below), so the share of
       rays without motion is sharp_fraction + (1 - sharp_fraction) / 9 (0.29 for 0.2).
+    magnitude_range: how far below each scale the prior's magnitudes reach (> 1): they are
+      log-uniform in [scale / magnitude_range, scale], so a narrower range puts more training
+      rays at the strong end (for a given scale, the density per log-unit of magnitude is
+      1 / log(magnitude_range)).
     world_scale (from the base class) converts translations to scene units.
 
   The prior: rotation and translation are drawn independently, each absent with probability
   1/3 (so pure rotations and pure translations are common), else with a direction uniform on
-  the sphere and a magnitude log-uniform in [scale / MOTION_PRIOR_RANGE, scale].
+  the sphere and a magnitude log-uniform in [scale / magnitude_range, scale].
   """
   rotation_scale: float = 0.06
   translation_scale: float = 0.3
   sharp_fraction: float = 0.2
+  magnitude_range: float = 50.0
   field = 'motion'
   num_features = 21  # The upper triangle of the encoded twist's outer product.
   perturb_order = 0  # First: it moves the chief ray, whose origin must be the camera centre.
@@ -185,12 +188,16 @@ class MotionFilter(_SceneBoundFilter):
           'MotionFilter.rotation_scale, MotionFilter.translation_scale: must be positive, got '
           f'{self.rotation_scale}, {self.translation_scale}')
     _check_fraction('MotionFilter.sharp_fraction', self.sharp_fraction)
+    if not self.magnitude_range > 1:
+      raise errors.FilteredNerfError(
+          f'MotionFilter.magnitude_range: must be above 1, got {self.magnitude_range}')
 
   def sample_params(self, rng: jax.Array, rays: Rays) -> Rays:
     key_rot, key_trans, key_sharp = jax.random.split(rng, 3)
     lead = rays.near.shape[:-1]
-    omega = _random_vector(key_rot, lead, self.rotation_scale)
-    v = _random_vector(key_trans, lead, self.translation_scale * self.world_scale)
+    omega = _random_vector(key_rot, lead, self.rotation_scale, self.magnitude_range)
+    v = _random_vector(key_trans, lead, self.translation_scale * self.world_scale,
+                       self.magnitude_range)
     sharp = jax.random.uniform(key_sharp, lead + (1,)) < self.sharp_fraction
     return rays.replace(motion=jnp.where(sharp, 0.0, jnp.concatenate([omega, v], axis=-1)))
 
@@ -222,13 +229,13 @@ class MotionFilter(_SceneBoundFilter):
   def prior_blur_px(self, focal_px: float) -> tuple[PriorBlur, ...]:
     """Streak lengths over the exposure, pixels of a camera with focal length f = `focal_px`,
     for the prior's smallest and largest rotation and translation (magnitudes log-uniform in
-    [scale / MOTION_PRIOR_RANGE, scale]): a rotation |omega| about an axis across the optical
+    [scale / magnitude_range, scale]): a rotation |omega| about an axis across the optical
     axis moves the image centre by about |omega| f, a translation |v| across it moves a point
     at the near depth by |v| f / near."""
-    rotation = [w * focal_px for w in (self.rotation_scale / MOTION_PRIOR_RANGE,
+    rotation = [w * focal_px for w in (self.rotation_scale / self.magnitude_range,
                                        self.rotation_scale)]
     translation = [v * self.world_scale * focal_px * _inverse(self.near)
-                   for v in (self.translation_scale / MOTION_PRIOR_RANGE,
+                   for v in (self.translation_scale / self.magnitude_range,
                              self.translation_scale)]
     return (PriorBlur('rotation streak', 'MotionFilter.rotation_scale', 'radians per exposure',
                       *rotation),
@@ -335,14 +342,15 @@ def _inverse(depth: float) -> float:
   return 1 / depth if depth > 0 else float('inf')
 
 
-def _random_vector(rng: jax.Array, lead: tuple, scale: float) -> jax.Array:
+def _random_vector(rng: jax.Array, lead: tuple, scale: float,
+                   magnitude_range: float) -> jax.Array:
   """[lead..., 3]: zero with probability 1/3, else a uniform direction times a magnitude
-  log-uniform in [scale / MOTION_PRIOR_RANGE, scale]."""
+  log-uniform in [scale / magnitude_range, scale]."""
   key_dir, key_mag, key_zero = jax.random.split(rng, 3)
   direction = jax.random.normal(key_dir, lead + (3,))
   direction = direction / jnp.maximum(1e-12, jnp.linalg.norm(direction, axis=-1, keepdims=True))
   magnitude = scale * jnp.exp(jax.random.uniform(
-      key_mag, lead + (1,), minval=-jnp.log(MOTION_PRIOR_RANGE), maxval=0.0))
+      key_mag, lead + (1,), minval=-jnp.log(magnitude_range), maxval=0.0))
   absent = jax.random.uniform(key_zero, lead + (1,)) < 1 / 3
   return jnp.where(absent, 0.0, direction * magnitude)
 

@@ -16,7 +16,7 @@ inputs had a 2-5x slower backward pass on CPU (DESIGN.md section 8).
 """
 
 import itertools
-from typing import Callable
+from typing import Callable, NamedTuple
 
 import flax.linen as nn
 import gin
@@ -37,6 +37,21 @@ from internal import stepfun
 CONTRACTED_BOX = ((-2.0, -2.0, -2.0), (2.0, 2.0, 2.0))
 # Per-sample inputs of `Model.blurred_view_density`: b and b * viewdir.
 BLUR_FEATURES = 4
+
+
+class ScaledRayFeatures(NamedTuple):
+  """Per-sample inputs that are a per-sample scale times per-ray features: sample n of ray r
+  has the inputs scale[n] * per_ray[r] (N = R * S, the samples of a ray contiguous).
+
+  A layer multiplies them by its weights once per ray and scales the product per sample, W
+  multiply-adds per sample instead of E * W (`_InputDense`).
+
+  Attributes:
+    scale: [N] per-sample scales.
+    per_ray: [R, E] per-ray features.
+  """
+  scale: jax.Array
+  per_ray: jax.Array
 
 
 class GridEncoding(nn.Module):
@@ -120,7 +135,8 @@ class MLP(nn.Module):
   def __call__(
       self, means: jax.Array, covs: jax.Array, viewdirs: jax.Array | None,
       conditioning: jax.Array | None = None,
-      sample_features: jax.Array | None = None) -> tuple[jax.Array, jax.Array | None]:
+      sample_features: ScaledRayFeatures | None = None
+  ) -> tuple[jax.Array, jax.Array | None]:
     """Evaluates the field.
 
     Args:
@@ -133,8 +149,9 @@ class MLP(nn.Module):
         as extra inputs of the first layer (and of the layer after the skip), like features
         concatenated to the encoding, but their product with the weights is taken once per
         ray and added to every sample's pre-activation: S times fewer FLOPs.
-      sample_features: [N, E] extra per-sample inputs of the density trunk, E =
-        `num_sample_features` (set by the Model), or None: zeros, at no cost.
+      sample_features: extra per-sample inputs of the density trunk, E =
+        `num_sample_features` of them (set by the Model) in the form of `ScaledRayFeatures`,
+        or None: zeros, at no cost.
 
     Returns:
       density [N] (per unit world length, >= 0) and linear rgb [N, 3] in [-pad, 1 + pad],
@@ -207,24 +224,30 @@ class MLP(nn.Module):
 
 
 class _InputDense(nn.Module):
-  """nn.Dense (He-uniform kernel) of [x, extra], `extra` [N, num_extra] the trailing inputs, with
-  nn.Dense's parameters ('kernel' [D + num_extra, W], 'bias' [W]). extra = None stands for zeros
-  and costs nothing: their rows of the kernel are not multiplied (decided when tracing)."""
+  """nn.Dense (He-uniform kernel) of [x, extra], x [N, D] and `extra` the num_extra trailing
+  inputs (`ScaledRayFeatures`), with nn.Dense's parameters ('kernel' [D + num_extra, W], 'bias'
+  [W]). extra = None stands for zeros and costs nothing: their rows of the kernel are not
+  multiplied (decided when tracing)."""
   features: int
   num_extra: int
 
   @nn.compact
-  def __call__(self, x: jax.Array, extra: jax.Array | None) -> jax.Array:
-    if extra is not None and extra.shape[-1] != self.num_extra:
+  def __call__(self, x: jax.Array, extra: ScaledRayFeatures | None) -> jax.Array:
+    if extra is not None and extra.per_ray.shape[-1] != self.num_extra:
       raise errors.FilteredNerfError(
-          f'{self.name}: {extra.shape[-1]} extra inputs, the layer was built for {self.num_extra}')
+          f'{self.name}: {extra.per_ray.shape[-1]} extra inputs, the layer was built for '
+          f'{self.num_extra}')
     width = x.shape[-1]
     kernel = self.param('kernel', nn.initializers.he_uniform(),
                         (width + self.num_extra, self.features))
     bias = self.param('bias', nn.initializers.zeros_init(), (self.features,))
     y = x @ kernel[:width] + bias
     if extra is not None:
-      y = y + extra @ kernel[width:]
+      # (scale * f) @ K = scale * (f @ K): the product with the weights once per ray.
+      per_ray = extra.per_ray @ kernel[width:]  # [R, W]
+      num_rays = per_ray.shape[0]
+      y = (y.reshape(num_rays, -1, self.features)
+           + extra.scale.reshape(num_rays, -1, 1) * per_ray[:, None, :]).reshape(y.shape)
     return y
 
 
@@ -369,10 +392,10 @@ class Model(nn.Module):
     sample_features = None
     if blurring:
       filter_covs = sum(f.covariance(rays, t_mean, t_var, means) for f in blurring)
-      if self.blurred_view_density:
-        b = blur_scale(covs, filter_covs, rays.directions)[..., None]  # [R, S, 1]
-        sample_features = jnp.concatenate(
-            [b, b * rays.viewdirs[:, None, :]], -1).reshape(-1, BLUR_FEATURES)
+      if self.blurred_view_density:  # Inputs b and b * viewdir.
+        sample_features = ScaledRayFeatures(
+            scale=blur_scale(covs, filter_covs, rays.directions).reshape(-1),
+            per_ray=jnp.concatenate([jnp.ones_like(rays.viewdirs[:, :1]), rays.viewdirs], -1))
       covs = covs + filter_covs
     if self.contract_scene:
       means, covs = coord.track_linearize(coord.contract, means, covs)

@@ -3,6 +3,7 @@ that a model without filters is the plain one."""
 
 import dataclasses
 
+import flax.linen as nn
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -185,6 +186,8 @@ def test_bad_lens_config_is_a_user_error():
     filters.LensFilter(sharp_fraction=1.5)
   with pytest.raises(errors.FilteredNerfError, match='MotionFilter.sharp_fraction'):
     filters.MotionFilter(sharp_fraction=-0.1)
+  with pytest.raises(errors.FilteredNerfError, match=r'MotionFilter.magnitude_range.*0\.5'):
+    filters.MotionFilter(magnitude_range=0.5)
 
 
 @pytest.fixture
@@ -491,6 +494,27 @@ def test_motion_prior_streaks_in_pixels_match_exact_exposures_and_the_sampled_pr
       assert expected == pytest.approx(px, rel=0.02), blur.what
 
 
+@pytest.mark.parametrize('magnitude_range', [50.0, 10.0])
+def test_motion_prior_magnitudes_are_log_uniform_over_the_range_below_each_scale(
+    magnitude_range):
+  """Rotation and translation each absent on 1/3 of the rays, else log-uniform in
+  [scale / magnitude_range, scale] (translations in scene units): the drawn log-magnitudes'
+  extremes, mean and spread are those of a uniform distribution (Kolmogorov-Smirnov distance
+  under 0.02 for 20,000 draws; draws over a range of 10 read as over 50 are 0.41 away)."""
+  motion = filters.MotionFilter(rotation_scale=0.05, translation_scale=0.2,
+                                sharp_fraction=0.0, magnitude_range=magnitude_range)
+  drawn = np.asarray(motion.with_scene(2.0, 6.0, 1.5).sample_params(
+      jax.random.PRNGKey(3), _rays(20000)).motion, np.float64)
+  for part, scale in ((slice(0, 3), 0.05), (slice(3, 6), 0.2 * 1.5)):
+    magnitudes = np.linalg.norm(drawn[:, part], axis=-1)
+    assert np.mean(magnitudes == 0) == pytest.approx(1 / 3, abs=0.015)
+    # 0 for scale / magnitude_range, 1 for scale, uniform in between.
+    u = np.sort(1 + np.log(magnitudes[magnitudes > 0] / scale) / np.log(magnitude_range))
+    assert u.min() >= -1e-5 and u.max() <= 1 + 1e-5
+    ks = np.max(np.abs(u - (np.arange(1, u.size + 1) - 0.5) / u.size))
+    assert ks < 0.02, (part, ks)
+
+
 def test_priors_in_the_wrong_units_are_warned_about():
   """Priors in dataset units: the bundled scene's priors get no warning; a capture whose units
   are 100x larger (or smaller) than the priors assume gets one naming the binding."""
@@ -548,6 +572,28 @@ def test_blurred_view_density_leaves_sharp_renders_alone(lens):
   zeroed, random = with_extra_weights(0.0), with_extra_weights(3.0)
   np.testing.assert_array_equal(render(zeroed, 0.0), render(random, 0.0))
   assert np.abs(render(zeroed, 0.3) - render(random, 0.3)).max() > 1e-4
+
+
+def test_scaled_ray_features_are_the_dense_layer_of_the_concatenated_inputs():
+  """The input layer takes per-sample extra inputs scale[n] * per_ray[ray of n] by multiplying
+  per ray and scaling per sample: the same as nn.Dense (same parameters) on the inputs
+  concatenated per sample, for 3 rays of 5 samples; without extra inputs, their kernel rows
+  are unused."""
+  rng = np.random.default_rng(0)
+  x = jnp.asarray(rng.normal(size=(15, 7)), jnp.float32)
+  extra = models.ScaledRayFeatures(scale=jnp.asarray(rng.uniform(size=15), jnp.float32),
+                                   per_ray=jnp.asarray(rng.normal(size=(3, 4)), jnp.float32))
+  layer = models._InputDense(features=6, num_extra=4)
+  params = layer.init(jax.random.PRNGKey(0), x, extra)
+  params = jax.tree_util.tree_map(lambda p: p + jnp.asarray(rng.normal(size=p.shape), p.dtype),
+                                  params)  # A nonzero bias too.
+  concatenated = jnp.concatenate(
+      [x, extra.scale[:, None] * jnp.repeat(extra.per_ray, 5, axis=0)], -1)
+  np.testing.assert_allclose(np.asarray(layer.apply(params, x, extra)),
+                             np.asarray(nn.Dense(6).apply(params, concatenated)), atol=1e-5)
+  np.testing.assert_allclose(np.asarray(layer.apply(params, x, None)),
+                             np.asarray(nn.Dense(6).apply(params, jnp.concatenate(
+                                 [x, jnp.zeros((15, 4))], -1))), atol=1e-5)
 
 
 @pytest.mark.parametrize('blurred_view_density', [False, True])
