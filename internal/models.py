@@ -244,18 +244,19 @@ class _InputDense(nn.Module):
     y = x @ kernel[:width] + bias
     if extra is not None:
       # (scale * f) @ K = scale * (f @ K): the product with the weights once per ray.
-      per_ray = extra.per_ray @ kernel[width:]  # [R, W]
-      num_rays = per_ray.shape[0]
-      y = (y.reshape(num_rays, -1, self.features)
-           + extra.scale.reshape(num_rays, -1, 1) * per_ray[:, None, :]).reshape(y.shape)
+      y = _add_per_ray(y, extra.per_ray @ kernel[width:], extra.scale)
     return y
 
 
-def _add_per_ray(x: jax.Array, per_ray: jax.Array) -> jax.Array:
+def _add_per_ray(x: jax.Array, per_ray: jax.Array,
+                 scale: jax.Array | None = None) -> jax.Array:
   """x [R * S, W] (the samples of a ray contiguous) plus per_ray [R, W] on each of its samples
-  (per_ray [1, W]: on every sample)."""
+  (per_ray [1, W]: on every sample), times the sample's own scale [R * S] if given."""
   num_rays = per_ray.shape[0]
-  return (x.reshape(num_rays, -1, x.shape[-1]) + per_ray[:, None, :]).reshape(x.shape)
+  added = per_ray[:, None, :]
+  if scale is not None:
+    added = scale.reshape(num_rays, -1, 1) * added
+  return (x.reshape(num_rays, -1, x.shape[-1]) + added).reshape(x.shape)
 
 
 def ipe_basis(name: str) -> np.ndarray:

@@ -498,9 +498,9 @@ def test_motion_prior_streaks_in_pixels_match_exact_exposures_and_the_sampled_pr
 def test_motion_prior_magnitudes_are_log_uniform_over_the_range_below_each_scale(
     magnitude_range):
   """Rotation and translation each absent on 1/3 of the rays, else log-uniform in
-  [scale / magnitude_range, scale] (translations in scene units): the drawn log-magnitudes'
-  extremes, mean and spread are those of a uniform distribution (Kolmogorov-Smirnov distance
-  under 0.02 for 20,000 draws; draws over a range of 10 read as over 50 are 0.41 away)."""
+  [scale / magnitude_range, scale] (translations in scene units): the drawn log-magnitudes lie
+  in that range and are uniform there (Kolmogorov-Smirnov distance under 0.02 for 20,000 draws;
+  draws over a range of 10 read as over 50 are 0.41 away)."""
   motion = filters.MotionFilter(rotation_scale=0.05, translation_scale=0.2,
                                 sharp_fraction=0.0, magnitude_range=magnitude_range)
   drawn = np.asarray(motion.with_scene(2.0, 6.0, 1.5).sample_params(
