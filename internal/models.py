@@ -35,19 +35,8 @@ from internal import stepfun
 
 # The box the grid spans when the scene is contracted: the contraction's image, radius 2.
 CONTRACTED_BOX = ((-2.0, -2.0, -2.0), (2.0, 2.0, 2.0))
-
-
-def blur_view_features(viewdirs: jax.Array, degrees: int) -> jax.Array:
-  """The per-ray features that `Model.blurred_view_density` scales by each sample's blur b:
-  [1, viewdir, sin(2^l viewdir), cos(2^l viewdir) for l < degrees] [R, 4 + 6 degrees], from unit
-  view directions [R, 3] (world frame)."""
-  return jnp.concatenate([jnp.ones_like(viewdirs[..., :1]), coord.pos_enc(viewdirs, 0, degrees)],
-                         -1)
-
-
-def num_blur_view_features(degrees: int) -> int:
-  """The width of `blur_view_features` for `degrees`."""
-  return 4 + 6 * degrees
+# Per-sample inputs of `Model.blurred_view_density`: b and b * viewdir.
+BLUR_FEATURES = 4
 
 
 class ScaledRayFeatures(NamedTuple):
@@ -323,11 +312,6 @@ class Model(nn.Module):
       scale (`blur_scale`, 0 for a sharp sample, so sharp density stays view-independent). A
       blurred occluder must become as transparent as the share of its footprint it covers,
       and the density that does so depends on how thick the occluder is along the ray.
-    blurred_view_degrees: with `blurred_view_density`, the view direction's positional-encoding
-      degrees among those inputs (`blur_view_features`): 0 gives b and b * viewdir, each degree
-      l adds b * sin(2^l viewdir) and b * cos(2^l viewdir), for a density that may change
-      faster with the view. They are per-ray features scaled per sample, so more degrees add
-      parameters but hardly any FLOPs (`ScaledRayFeatures`).
     grid_box: ((lo), (hi)), the world box a grid encoding spans in a bounded scene (scene units;
       `train_utils.construct_model` sets it to the training rays' frustums, padded). Unused by
       IPE MLPs; a contracted scene's grid spans `CONTRACTED_BOX`. A trained model keeps the box
@@ -345,7 +329,6 @@ class Model(nn.Module):
   background: tuple[float, float, float] = (1.0, 1.0, 1.0)
   filters: tuple = ()
   blurred_view_density: bool = False
-  blurred_view_degrees: int = 0
   grid_box: tuple | None = None
 
   @nn.compact
@@ -364,11 +347,7 @@ class Model(nn.Module):
       level also 'rgb' [R, 3], 'acc' [R], 'depth' [R] (depth along the optical axis).
     """
     box = CONTRACTED_BOX if self.contract_scene else self.grid_box
-    if self.blurred_view_degrees < 0:
-      raise errors.FilteredNerfError(
-          f'Model.blurred_view_degrees: must be 0 or more, got {self.blurred_view_degrees}')
-    num_sample_features = (num_blur_view_features(self.blurred_view_degrees)
-                           if self.blurred_view_density and self.filters else 0)
+    num_sample_features = BLUR_FEATURES if self.blurred_view_density and self.filters else 0
     prop_mlp = PropMLP(name='PropMLP', grid_box=box, num_sample_features=num_sample_features)
     nerf_mlp = NerfMLP(name='NerfMLP', grid_box=box, num_sample_features=num_sample_features)
     t_to_s, s_to_t = stepfun.construct_ray_warps(self.ray_warp, rays.near, rays.far)
@@ -414,10 +393,10 @@ class Model(nn.Module):
     sample_features = None
     if blurring:
       filter_covs = sum(f.covariance(rays, t_mean, t_var, means) for f in blurring)
-      if self.blurred_view_density:  # Inputs b times features of the view direction.
+      if self.blurred_view_density:  # Inputs b and b * viewdir.
         sample_features = ScaledRayFeatures(
             scale=blur_scale(covs, filter_covs, rays.directions).reshape(-1),
-            per_ray=blur_view_features(rays.viewdirs, self.blurred_view_degrees))
+            per_ray=jnp.concatenate([jnp.ones_like(rays.viewdirs[:, :1]), rays.viewdirs], -1))
       covs = covs + filter_covs
     if self.contract_scene:
       means, covs = coord.track_linearize(coord.contract, means, covs)

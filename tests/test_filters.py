@@ -545,44 +545,23 @@ def test_blur_scale_is_the_log_ratio_of_the_variances_across_the_ray():
                                 0.0)
 
 
-def test_blur_view_features_are_one_the_view_direction_and_its_sines_and_cosines():
-  """0 degrees: [1, viewdir] (the inputs before `blurred_view_degrees` existed); 2 degrees add
-  sin and cos of viewdir and of 2 viewdir, written out here by hand; negative degrees are a
-  user error naming the attribute."""
-  d = jnp.asarray([[0.6, 0.0, -0.8], [0.0, 1.0, 0.0]], jnp.float32)
-  np.testing.assert_array_equal(np.asarray(models.blur_view_features(d, 0)),
-                                np.concatenate([np.ones((2, 1)), d], -1))
-  x = np.asarray(d, np.float64)
-  by_hand = np.concatenate([np.ones((2, 1)), x, np.sin(x), np.sin(2 * x), np.cos(x),
-                            np.cos(2 * x)], -1)
-  features = np.asarray(models.blur_view_features(d, 2))
-  assert features.shape == (2, models.num_blur_view_features(2)) == (2, 16)
-  np.testing.assert_allclose(features, by_hand, atol=1e-6)
-  model = models.Model(num_prop_samples=8, num_nerf_samples=4, blurred_view_degrees=-1)
-  with pytest.raises(errors.FilteredNerfError, match='Model.blurred_view_degrees'):
-    model.init(jax.random.PRNGKey(0), None, _rays(4), 1.0)
-
-
-@pytest.mark.parametrize('degrees', [0, 2])
-def test_blurred_view_density_leaves_sharp_renders_alone(lens, degrees):
-  """With Model.blurred_view_density, the density trunk's extra inputs are the blur scale b
-  times 1, viewdir and (with `blurred_view_degrees`) its positional encoding: zero on a sharp
-  ray, so any weights on them give the same sharp render; on a blurred ray they change it."""
+def test_blurred_view_density_leaves_sharp_renders_alone(lens):
+  """With Model.blurred_view_density, the density trunk's extra inputs are the blur scale b and
+  b * viewdir: zero on a sharp ray, so any weights on them give the same sharp render; on a
+  blurred ray they change it."""
   rays = _rays(32)
   model = models.Model(num_prop_samples=8, num_nerf_samples=4, filters=(lens,),
-                       blurred_view_density=True, blurred_view_degrees=degrees)
-  num_extra = 4 + 6 * degrees
+                       blurred_view_density=True)
   params = model.init(jax.random.PRNGKey(0), None, lens.identity_params(rays), 1.0)['params']
   plain = models.Model(num_prop_samples=8, num_nerf_samples=4, filters=(lens,))
   plain_params = jax.eval_shape(lambda: plain.init(
       jax.random.PRNGKey(0), None, lens.identity_params(rays), 1.0))['params']
   extra = (params['NerfMLP']['Dense_0']['kernel'].shape[0]
            - plain_params['NerfMLP']['Dense_0']['kernel'].shape[0])
-  assert extra == num_extra
+  assert extra == 4
   def with_extra_weights(scale):
     def edit(kernel):
-      rows = kernel[-num_extra:]
-      return kernel.at[-num_extra:].set(scale * jax.random.normal(jax.random.PRNGKey(1), rows.shape))
+      return kernel.at[-4:].set(scale * jax.random.normal(jax.random.PRNGKey(1), kernel[-4:].shape))
     return {mlp: {**p, 'Dense_0': {**p['Dense_0'], 'kernel': edit(p['Dense_0']['kernel'])}}
             if mlp in ('NerfMLP', 'PropMLP') else p for mlp, p in params.items()}
   with_lens = lambda a: rays.replace(lens=np.broadcast_to(np.float32([3.0, a]), (32, 2)))
