@@ -229,7 +229,7 @@ def focus_point(camtoworlds: Array) -> np.ndarray:
   return np.linalg.solve(lhs, rhs)
 
 
-def view_balance_weights(camtoworlds: Array) -> np.ndarray:
+def view_balance_weights(camtoworlds: Array, block_rows: int = 1024) -> np.ndarray:
   """Probabilities [N] of drawing each of N cameras [N, 3, 4] so that sparsely placed viewpoints
   get more training rays than crowded ones.
 
@@ -241,16 +241,24 @@ def view_balance_weights(camtoworlds: Array) -> np.ndarray:
   in a 20-degree arc weigh under 1/2.5 of 4 spread over the rest of the ring, not 1/5). On the
   bundled scene (cameras uniform in elevation) the lowest 15% of the cameras get 27% of the
   weight. One camera: weight 1.
+
+  The N x N angles are taken `block_rows` cameras at a time (memory O(block_rows N), so a
+  capture of tens of thousands of images fits).
   """
   axes = -np.asarray(camtoworlds, np.float64)[:, :3, 2]
   axes /= np.linalg.norm(axes, axis=-1, keepdims=True)
   if len(axes) == 1:
     return np.ones(1)
-  angles = np.arccos(np.clip(axes @ axes.T, -1.0, 1.0))
-  nearest = np.sort(angles, axis=1)[:, 1]
+  blocks = [slice(start, start + block_rows) for start in range(0, len(axes), block_rows)]
+  angles_from = lambda rows: np.arccos(np.clip(axes[rows] @ axes.T, -1.0, 1.0))  # [B, N]
+  # The second smallest angle of each row (the first is the camera's own, 0), copied out of
+  # its block: a view would keep the whole [B, N] block alive.
+  nearest = np.concatenate([np.partition(angles_from(rows), 1, axis=1)[:, 1].copy()
+                            for rows in blocks])
   # Duplicate cameras have a nearest angle of 0; a floor keeps the bandwidth positive.
   bandwidth = max(2 * float(np.median(nearest)), 1e-6)
-  density = np.exp(-0.5 * (angles / bandwidth) ** 2).sum(axis=1)
+  density = np.concatenate([np.exp(-0.5 * (angles_from(rows) / bandwidth) ** 2).sum(axis=1)
+                            for rows in blocks])
   weights = 1 / density
   return weights / weights.sum()
 

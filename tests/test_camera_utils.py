@@ -1,5 +1,7 @@
 """Tests for internal/camera_utils.py: pixel rays, projections, pose conventions, normalisation."""
 
+import tracemalloc
+
 import cv2
 import hypothesis
 import numpy as np
@@ -240,3 +242,23 @@ def test_view_balance_weights_are_the_inverse_kernel_density_of_the_axes():
                       for i in range(30)])
   want = (1 / density) / (1 / density).sum()
   np.testing.assert_allclose(camera_utils.view_balance_weights(cameras), want, rtol=1e-6)
+  # Taken 7 cameras at a time (the last block shorter): the same weights.
+  np.testing.assert_allclose(camera_utils.view_balance_weights(cameras, block_rows=7), want,
+                             rtol=1e-6)
+
+
+def test_view_balance_weights_of_many_cameras_never_hold_all_their_angles():
+  """3000 cameras, 100 rows at a time: the peak of the memory allocated stays under a third
+  of the 3000 x 3000 angles' 72 MB (a block kept alive for each row would reach it)."""
+  rng = np.random.default_rng(1)
+  axes = rng.normal(size=(3000, 3))
+  cameras = np.zeros((3000, 3, 4))
+  cameras[:, :3, 2] = axes / np.linalg.norm(axes, axis=-1, keepdims=True)
+  tracemalloc.start()
+  try:
+    weights = camera_utils.view_balance_weights(cameras, block_rows=100)
+    peak = tracemalloc.get_traced_memory()[1]
+  finally:
+    tracemalloc.stop()
+  assert weights.shape == (3000,) and weights.sum() == pytest.approx(1.0)
+  assert peak < 3000**2 * 8 / 3
