@@ -250,11 +250,13 @@ def view_balance_weights(camtoworlds: Array, block_rows: int = 1024) -> np.ndarr
   if len(axes) == 1:
     return np.ones(1)
   blocks = [slice(start, start + block_rows) for start in range(0, len(axes), block_rows)]
-  angles_from = lambda rows: np.arccos(np.clip(axes[rows] @ axes.T, -1.0, 1.0))  # [B, N]
-  # The second smallest angle of each row (the first is the camera's own, 0), copied out of
-  # its block: a view would keep the whole [B, N] block alive.
-  nearest = np.concatenate([np.partition(angles_from(rows), 1, axis=1)[:, 1].copy()
-                            for rows in blocks])
+  cosines_from = lambda rows: np.clip(axes[rows] @ axes.T, -1.0, 1.0)  # [B, N]
+  # The nearest neighbour has the second largest cosine of each row (the largest is the
+  # camera's own, 1); arccos is decreasing, so only those B cosines need it. Copied out of its
+  # block: a view would keep the whole [B, N] block alive.
+  nearest = np.arccos(np.concatenate([np.partition(cosines_from(rows), -2, axis=1)[:, -2].copy()
+                                      for rows in blocks]))
+  angles_from = lambda rows: np.arccos(cosines_from(rows))
   # Duplicate cameras have a nearest angle of 0; a floor keeps the bandwidth positive.
   bandwidth = max(2 * float(np.median(nearest)), 1e-6)
   density = np.concatenate([np.exp(-0.5 * (angles_from(rows) / bandwidth) ** 2).sum(axis=1)
