@@ -37,6 +37,7 @@ from internal import stepfun
 CONTRACTED_BOX = ((-2.0, -2.0, -2.0), (2.0, 2.0, 2.0))
 # Per-sample inputs of `Model.blurred_view_density`: b and b * viewdir.
 BLUR_FEATURES = 4
+NERF_OPACITIES = ('density', 'occupancy')
 
 
 class ScaledRayFeatures(NamedTuple):
@@ -104,7 +105,8 @@ class MLP(nn.Module):
   `grid_*` attributes; `grid_box` is set by the Model). With 'ipe' no grid code is traced.
   `grid_attenuation` ('isotropic' or 'residual', see internal/grid_encoding.py) is how the grid
   splits a Gaussian between multisamples and level attenuation; 'residual' keeps the detail
-  across a long thin Gaussian (a motion streak).
+  across a long thin Gaussian (a motion streak). `occupancy` (set by the Model) makes the first
+  output log(1 - o) of an occupancy o = sigmoid(raw + density_bias) instead of a density.
   """
   net_depth: int = 8
   net_width: int = 256
@@ -130,6 +132,7 @@ class MLP(nn.Module):
   grid_attenuation: str = 'isotropic'
   grid_box: tuple | None = None
   num_sample_features: int = 0
+  occupancy: bool = False
 
   @nn.compact
   def __call__(
@@ -154,8 +157,8 @@ class MLP(nn.Module):
         or None: zeros, at no cost.
 
     Returns:
-      density [N] (per unit world length, >= 0) and linear rgb [N, 3] in [-pad, 1 + pad],
-      or None for a density-only (proposal) MLP.
+      density [N] (per unit world length, >= 0), or with `occupancy` log(1 - o) [N] (<= 0), and
+      linear rgb [N, 3] in [-pad, 1 + pad], or None for a density-only (proposal) MLP.
     """
     # Layers are named as Flax would name them unnamed ('Dense_<k>' in order of creation), so
     # the layers that see the inputs can be `_InputDense`s with nn.Dense's parameters.
@@ -176,7 +179,9 @@ class MLP(nn.Module):
       x = nn.relu(x)
       if i == self.skip_layer - 1 and i < self.net_depth - 1:
         x = jnp.concatenate([x, encoded], axis=-1)
-    density = nn.softplus(dense(1)(x)[..., 0] + self.density_bias)
+    raw_density = dense(1)(x)[..., 0] + self.density_bias
+    density = (jax.nn.log_sigmoid(-raw_density) if self.occupancy
+               else nn.softplus(raw_density))
     if self.disable_rgb:
       return density, None
 
@@ -312,6 +317,11 @@ class Model(nn.Module):
       scale (`blur_scale`, 0 for a sharp sample, so sharp density stays view-independent). A
       blurred occluder must become as transparent as the share of its footprint it covers,
       and the density that does so depends on how thick the occluder is along the ray.
+    nerf_opacity: 'density' (volume rendering of a density, Mip-NeRF's) or 'occupancy': the
+      NeRF level's MLP gives an occupancy o in [0, 1] per sample and opacities come from how it
+      rises along the ray (`render.compute_occupancy_weights`), so a blurred occluder's
+      occupancy, the share of the footprint it covers, lets the rest through whatever its
+      thickness along the ray. Proposal levels keep densities (they only steer sampling).
     grid_box: ((lo), (hi)), the world box a grid encoding spans in a bounded scene (scene units;
       `train_utils.construct_model` sets it to the training rays' frustums, padded). Unused by
       IPE MLPs; a contracted scene's grid spans `CONTRACTED_BOX`. A trained model keeps the box
@@ -329,6 +339,7 @@ class Model(nn.Module):
   background: tuple[float, float, float] = (1.0, 1.0, 1.0)
   filters: tuple = ()
   blurred_view_density: bool = False
+  nerf_opacity: str = 'density'
   grid_box: tuple | None = None
 
   @nn.compact
@@ -349,7 +360,11 @@ class Model(nn.Module):
     box = CONTRACTED_BOX if self.contract_scene else self.grid_box
     num_sample_features = BLUR_FEATURES if self.blurred_view_density and self.filters else 0
     prop_mlp = PropMLP(name='PropMLP', grid_box=box, num_sample_features=num_sample_features)
-    nerf_mlp = NerfMLP(name='NerfMLP', grid_box=box, num_sample_features=num_sample_features)
+    if self.nerf_opacity not in NERF_OPACITIES:
+      raise errors.FilteredNerfError(
+          f'Model.nerf_opacity: {self.nerf_opacity!r} is not one of {NERF_OPACITIES}')
+    nerf_mlp = NerfMLP(name='NerfMLP', grid_box=box, num_sample_features=num_sample_features,
+                       occupancy=self.nerf_opacity == 'occupancy')
     t_to_s, s_to_t = stepfun.construct_ray_warps(self.ray_warp, rays.near, rays.far)
     del t_to_s  # Sampling happens in s throughout; only s -> t is needed.
     sdist = jnp.broadcast_to(jnp.array([0.0, 1.0]), rays.near.shape[:-1] + (2,))
@@ -361,7 +376,10 @@ class Model(nn.Module):
       sdist = self._resample(key, sdist, logits, level, train_frac)
       tdist = s_to_t(sdist)
       density, rgb = self._evaluate(prop_mlp if is_prop else nerf_mlp, rays, tdist)
-      weights = render.compute_alpha_weights(density, tdist, rays.directions)
+      if not is_prop and self.nerf_opacity == 'occupancy':
+        weights = render.compute_occupancy_weights(density)  # `density` is log(1 - o) here.
+      else:
+        weights = render.compute_alpha_weights(density, tdist, rays.directions)
       level_out = {'sdist': sdist, 'weights': weights}
       if not is_prop:
         bg_rgb = image.srgb_to_linear(jnp.array(self.background))

@@ -98,6 +98,31 @@ def compute_alpha_weights(
   return alpha * jnp.exp(-optical_depth_before)
 
 
+def compute_occupancy_weights(log_free: jax.Array) -> jax.Array:
+  """Volume-rendering weights of an occupancy field, w_i = alpha_i prod_{j<i} (1 - alpha_j),
+  with alpha_i = max(0, 1 - u_i / u_{i-1}), u_i = 1 - o_i the free share at sample i (NeuS's
+  discrete opacity, with the occupancy in place of its sigmoid of a signed distance; u = 1 before
+  the first sample).
+
+  Where u falls monotonically the product telescopes: the transmittance past samples i..j is
+  u_j / u_{i-1}, whatever the spacing or number of the samples between. A blurred occluder whose
+  occupancy is the share of the footprint it covers therefore lets through exactly the rest, as
+  the rays that Monte Carlo averages do, where a blurred density, integrated along the ray
+  through the occluder's thickness, turns nearly opaque.
+
+  Args:
+    log_free: [..., S] log(1 - o_i) <= 0 at the sections (in order along the ray).
+
+  Returns:
+    weights [..., S], summing to at most 1 along the ray.
+  """
+  previous = jnp.concatenate([jnp.zeros_like(log_free[..., :1]), log_free[..., :-1]], axis=-1)
+  log_pass = jnp.minimum(log_free - previous, 0.0)  # log(1 - alpha_i).
+  log_transmittance = jnp.concatenate(
+      [jnp.zeros_like(log_pass[..., :1]), jnp.cumsum(log_pass[..., :-1], axis=-1)], axis=-1)
+  return -jnp.expm1(log_pass) * jnp.exp(log_transmittance)
+
+
 def volumetric_rendering(
     rgbs: jax.Array, weights: jax.Array, tdist: jax.Array, bg_rgb: jax.Array
 ) -> dict[str, jax.Array]:

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from conftest import synthetic_rays
+from internal import errors
 from internal import models
 
 
@@ -83,3 +84,26 @@ def test_per_ray_conditioning_reaches_exactly_its_own_rays_samples():
   np.testing.assert_array_equal(moved.reshape(num_rays, num_samples),
                                 [[False] * num_samples, [True] * num_samples,
                                  [False] * num_samples])
+
+
+def test_occupancy_nerf_level_renders_with_the_same_parameters_as_density():
+  """Model.nerf_opacity = 'occupancy' changes what the NeRF's first output means, not the
+  parameters: both models share one parameter tree. Its weights are those of
+  `render.compute_occupancy_weights` of the NeRF's log(1 - o), which differ from the density's;
+  the proposal level is untouched; a misspelt option names itself."""
+  rays = synthetic_rays(16)
+  density = models.Model(num_prop_samples=8, num_nerf_samples=6)
+  occupancy = density.clone(nerf_opacity='occupancy')
+  params = density.init(jax.random.PRNGKey(0), None, rays, 1.0)
+  assert (jax.tree_util.tree_structure(params)
+          == jax.tree_util.tree_structure(occupancy.init(jax.random.PRNGKey(0), None, rays, 1.0)))
+  out_d = density.apply(params, None, rays, 1.0)
+  out_o = occupancy.apply(params, None, rays, 1.0)
+  np.testing.assert_array_equal(out_d[0]['weights'], out_o[0]['weights'])
+  np.testing.assert_array_equal(out_d[-1]['sdist'], out_o[-1]['sdist'])
+  weights = np.asarray(out_o[-1]['weights'])
+  assert np.all(weights >= 0) and np.all(weights.sum(-1) <= 1 + 1e-5)
+  assert np.abs(weights - np.asarray(out_d[-1]['weights'])).max() > 1e-3
+  np.testing.assert_allclose(np.asarray(out_o[-1]['acc']), weights.sum(-1), atol=1e-6)
+  with pytest.raises(errors.FilteredNerfError, match='Model.nerf_opacity'):
+    density.clone(nerf_opacity='alpha').init(jax.random.PRNGKey(0), None, rays, 1.0)

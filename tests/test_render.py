@@ -83,3 +83,46 @@ def test_empty_ray_renders_the_background_at_the_far_plane():
                                     np.array([1.0, 0.5, 0.0], np.float32))
   np.testing.assert_allclose(out['rgb'], [1.0, 0.5, 0.0])
   np.testing.assert_allclose(out['depth'], 6.0)
+
+
+def test_occupancy_weights_match_the_sequential_definition():
+  """w_i = alpha_i prod_{j<i} (1 - alpha_j), alpha_i = max(0, 1 - u_i / u_{i-1}), u_{-1} = 1,
+  computed by a plain loop, for a free share u that falls, rises and falls again."""
+  u = np.float32([0.95, 0.9, 0.6, 0.5, 0.7, 0.2, 0.2, 1e-6])
+  weights = np.asarray(render.compute_occupancy_weights(np.log(u)))
+  expected, transmittance, previous = [], 1.0, 1.0
+  for free in u.astype(np.float64):
+    alpha = max(0.0, 1 - free / previous)
+    expected.append(transmittance * alpha)
+    transmittance *= 1 - alpha
+    previous = free
+  np.testing.assert_allclose(weights, expected, atol=1e-6)
+  assert np.all(weights >= 0) and weights.sum() <= 1 + 1e-6
+
+
+@pytest.mark.parametrize('samples_inside', [2, 40])
+def test_a_blurred_occluder_in_occupancy_passes_the_share_it_does_not_cover(samples_inside):
+  """An opaque slab that covers a share c of a pixel's footprint, in front of an opaque wall:
+  the rays that Monte Carlo averages hit the slab with probability c and the wall otherwise, so
+  the pixel is c * slab + (1 - c) * wall. The slab's blurred occupancy is c at every sample
+  inside it; rendered as occupancy it gives that pixel for any number of samples inside the slab,
+  where the slab's blurred density (c times its sharp density) turns it opaque."""
+  c = 0.3
+  slab, wall = np.float32([0.9, 0.1, 0.1]), np.float32([0.1, 0.2, 0.8])
+  inside, before = samples_inside, 5
+  occupancy = np.concatenate([np.zeros(before), np.full(inside, c), np.zeros(5),
+                              np.ones(3)]).astype(np.float32)
+  rgbs = np.concatenate([np.zeros((before, 3)), np.tile(slab, (inside, 1)), np.zeros((5, 3)),
+                         np.tile(wall, (3, 1))]).astype(np.float32)
+  tdist = np.concatenate([np.linspace(1, 2, before + 1)[:-1], np.linspace(2, 2.5, inside + 1)[:-1],
+                          np.linspace(2.5, 3, 6)[:-1], np.linspace(3, 3.3, 4)]).astype(np.float32)
+  weights = render.compute_occupancy_weights(np.log1p(-np.minimum(occupancy, 1 - 1e-7)))
+  out = render.volumetric_rendering(rgbs, weights, tdist, np.zeros(3, np.float32))
+  np.testing.assert_allclose(out['rgb'], c * slab + (1 - c) * wall, atol=1e-5)
+  np.testing.assert_allclose(out['acc'], 1.0, atol=1e-5)
+  sharp_density = 1e3  # Opaque over any of the slab's sections.
+  blurred_density = np.where(rgbs[:, 0] == slab[0], c * sharp_density, occupancy * 1e4)
+  density_weights = render.compute_alpha_weights(blurred_density.astype(np.float32), tdist,
+                                                 np.float32([0, 0, -1]))
+  density_out = render.volumetric_rendering(rgbs, density_weights, tdist, np.zeros(3, np.float32))
+  assert np.abs(density_out['rgb'] - slab).max() < 1e-3  # The slab hides the wall.

@@ -381,6 +381,38 @@ test_volume_rendering_is_finite, test_volume_rendering_is_finite_stress = sweeps
     volume_cases(), _check_volume)
 
 
+# The occupancy variant (Model.nerf_opacity = 'occupancy'): the NeRF's raw outputs from -3e38 to
+# 3e38 through its activation log(1 - sigmoid(raw)), then render.compute_occupancy_weights.
+
+
+@st.composite
+def occupancy_cases(draw):
+  raw = draw(arrays(st.one_of(floats32(-1e6, 1e6), st.sampled_from([-3e38, 0.0, 3e38])),
+                    (NUM_SECTIONS,)))
+  tdist = draw(sorted_depths(NUM_SECTIONS + 1, 1e-6, 1e6))
+  rgbs = draw(arrays(floats32(-1e-3, 1 + 1e-3), (NUM_SECTIONS, 3)))
+  background = draw(arrays(floats32(0, 1), (3,)))
+  return raw, tdist, rgbs, background
+
+
+def _occupancy_volume(raw, tdist, rgbs, background):
+  weights = render.compute_occupancy_weights(jax.nn.log_sigmoid(-raw))
+  return weights, render.volumetric_rendering(rgbs, weights, tdist, background)
+
+
+_occupancy_volume_fn = values_and_grads(_occupancy_volume)
+
+
+def _check_occupancy_volume(inputs):
+  weights, _ = check_finite(_occupancy_volume_fn, inputs)
+  weights = np.asarray(weights)
+  assert np.all(weights >= 0) and weights.sum() <= 1 + 1e-5, (weights, inputs)
+
+
+test_occupancy_rendering_is_finite, test_occupancy_rendering_is_finite_stress = sweeps(
+    occupancy_cases(), _check_occupancy_volume)
+
+
 # ----------------------------------------------------------------------------------------------
 # Proposal resampling and the proposal losses (stepfun), on histograms with empty intervals,
 # empty rows and weights down to 1e-30.
