@@ -1,9 +1,9 @@
 """Sharp test PSNR of a model against a baseline config trained for the same wall time.
 
   python benchmarks/equal_time.py --model configs/dof_grid.gin \
-      --model_curve benchmarks/results/dof_grid_train_curve.json \
+      --model_curve benchmarks/results/dof_grid_occupancy_20k_train_curve.json \
       --baseline configs/cpu.gin --baseline_curve benchmarks/results/cpu_train_curve.json \
-      --name dof_grid_vs_cpu_equal_time
+      --name dof_grid_occupancy_20k_vs_cpu_equal_time
 
 A train curve (test PSNR at each evaluated step, `train_curve.py`) does not depend on the
 machine's speed; its minutes do: this 2-core machine ran `cpu.gin` at 22 steps/s on one day and
