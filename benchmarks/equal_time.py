@@ -16,13 +16,18 @@ long as the baseline's step s * ratio (the median over rounds of the per-round r
 baseline's PSNR there is interpolated on its curve (linear in step). A baseline step inside its
 schedule has not finished its learning-rate decay, so a baseline trained with max_steps = that
 many steps should score a little higher (not measured here); past the curve's last step there
-is no baseline number (null). A curve whose JSON names other configs or bindings than the ones
-timed is reported on stderr. Writes results/<name>.{json,md,png}.
+is no baseline number (null). Each curve's recorded config (train_curve.py keeps the run's
+config.gin) is compared by content with the config about to be timed, bookkeeping bindings
+(where a run writes, how often it reports) aside; differences are reported on stderr, as is a
+curve that records no config. Writes results/<name>.{json,md,png}.
 """
 
 import argparse
+import difflib
 import json
 import sys
+
+import gin
 
 import matplotlib
 matplotlib.use('Agg')
@@ -33,21 +38,52 @@ import benchmark_io
 import render as render_command
 from cost_of_features import Variant, build, step_n
 from internal import cli
+from internal import configs
 from internal import evaluation
 
+# Bindings that say where a run writes and how often it reports, not what it learns or what a
+# step costs.
+RUN_BOOKKEEPING = ('Config.checkpoint_dir', 'Config.eval_every', 'Config.checkpoint_every',
+                   'Config.print_every', 'Config.max_checkpoints_to_keep')
 
-def load_curve(path: str, gin_configs: list[str], bindings: list[str]) -> list[dict]:
+
+def learning_bindings(config_text: str) -> list[str]:
+  """The lines of a gin config string (gin.config_str()) that decide what a run learns, in
+  order: comments, blank lines and RUN_BOOKKEEPING bindings dropped."""
+  lines = [line.rstrip() for line in config_text.splitlines()]
+  return [line for line in lines if line and not line.startswith('#')
+          and line.split('=')[0].strip() not in RUN_BOOKKEEPING]
+
+
+def config_differences(trained: str, timed: str) -> list[str]:
+  """The binding lines only in `trained` ('- ' prefixed) or only in `timed` ('+ '), both gin
+  config strings compared by learning_bindings; empty when they learn the same."""
+  diff = difflib.ndiff(learning_bindings(trained), learning_bindings(timed))
+  return [line.rstrip() for line in diff if line[:2] in ('- ', '+ ')]
+
+
+def timed_config(gin_configs: list[str], bindings: list[str]) -> str:
+  """Every binding that `gin_configs` then `bindings` parse to (gin.config_str())."""
+  configs.load_config(gin_configs, bindings)
+  return gin.config_str()
+
+
+def load_curve(path: str, timed: str) -> list[dict]:
   """A train_curve.py JSON's points: [{'step', 'test_psnr', ...}] in step order. Warns on
-  stderr if the curve was trained with other configs or bindings than `gin_configs` and
-  `bindings` (the ones about to be timed)."""
+  stderr where the curve's recorded config differs from `timed` (a gin config string, the one
+  about to be timed), or where the curve records none."""
   with open(path) as f:
     result = json.load(f)
   if not result.get('curve'):
     raise SystemExit(f'{path}: field "curve" is empty')
-  trained = (result.get('configs'), result.get('bindings'))
-  if trained != (gin_configs, bindings):
-    print(f'warning: {path} was trained with configs {trained[0]} and bindings {trained[1]}; '
-          f'timing configs {gin_configs} and bindings {bindings}', file=sys.stderr)
+  if 'config_gin' not in result:
+    print(f'warning: {path} records no config (field "config_gin"; made before train_curve.py '
+          'kept one): not checked against the timed config', file=sys.stderr)
+  else:
+    differences = config_differences(result['config_gin'], timed)
+    if differences:
+      print(f'warning: {path} was trained with another config than the one timed '
+            '(- trained, + timed):\n  ' + '\n  '.join(differences), file=sys.stderr)
   return sorted(result['curve'], key=lambda p: p['step'])
 
 
@@ -153,8 +189,9 @@ def main() -> None:
   args = parser.parse_args()
   if args.rounds < 1 or args.steps_per_round < 1:
     parser.error('--rounds and --steps_per_round must be at least 1')
-  model_curve = load_curve(args.model_curve, args.model, args.model_bindings)
-  baseline_curve = load_curve(args.baseline_curve, args.baseline, args.baseline_bindings)
+  model_curve = load_curve(args.model_curve, timed_config(args.model, args.model_bindings))
+  baseline_curve = load_curve(args.baseline_curve,
+                              timed_config(args.baseline, args.baseline_bindings))
   model_variant = build('model', args.model, args.model_bindings, with_costs=False)
   baseline_variant = build('baseline', args.baseline, args.baseline_bindings, with_costs=False)
   timing = time_step_ratio(model_variant, baseline_variant, args.rounds, args.steps_per_round)

@@ -5,7 +5,9 @@
 Trains from scratch into a fresh checkpoint dir (runs/bench_<name>) with test-set evaluation
 every --eval_every steps (evaluation and checkpointing are not counted as training time), then
 writes results/<name>_train_curve.json, .png and .md. --metrics reuses an existing run's
-metrics.jsonl instead of training.
+metrics.jsonl instead of training. The JSON keeps the run's config.gin (train.py writes it beside
+metrics.jsonl: every binding the run parsed), so that equal_time.py can check by content that it
+times the config this curve was trained with.
 """
 
 import argparse
@@ -48,6 +50,12 @@ def main() -> None:
     args.metrics = os.path.join(run_dir, 'metrics.jsonl')
 
   records = [json.loads(line) for line in open(args.metrics) if line.strip()]
+  config_path = os.path.join(os.path.dirname(args.metrics), 'config.gin')
+  if not os.path.isfile(config_path):
+    raise SystemExit(f'{config_path}: not found (train.py writes it beside {args.metrics}); '
+                     'the curve would not record what it was trained with')
+  with open(config_path) as f:
+    config_gin = f.read()
   evals = [r for r in records if 'test_psnr' in r]
   train = [r for r in records if 'steps_per_second' in r]
   result = {
@@ -59,6 +67,7 @@ def main() -> None:
       'mean_rays_per_second': (sum(r['rays_per_second'] for r in train) / len(train)),
       'final_test_psnr': evals[-1]['test_psnr'], 'final_train_seconds': evals[-1]['train_seconds'],
       'skipped_steps': train[-1]['skipped_steps'],
+      'config_gin': config_gin,
   }
   os.makedirs(RESULTS, exist_ok=True)
   stem = os.path.join(RESULTS, f'{args.name}_train_curve')

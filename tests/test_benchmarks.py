@@ -166,6 +166,30 @@ def test_equal_time_reads_the_baseline_at_the_step_of_equal_time():
   assert equal_time.psnr_at_step(baseline, 999) is None
 
 
+def test_equal_time_compares_configs_by_content_not_by_name():
+  """A config reached another way (a binding restating the file's value) is the same config;
+  where a run writes is not part of it; a changed value is, and both lines are named."""
+  plain = equal_time.timed_config(['configs/dof_grid.gin'], [])
+  restated = equal_time.timed_config(['configs/dof_grid.gin'],
+                                     ['Model.num_nerf_samples = 24',
+                                      "Config.checkpoint_dir = 'elsewhere'"])
+  other = equal_time.timed_config(['configs/dof_grid.gin'], ['Model.num_nerf_samples = 16'])
+  assert equal_time.config_differences(plain, restated) == []
+  assert equal_time.config_differences(plain, other) == ['- Model.num_nerf_samples = 24',
+                                                         '+ Model.num_nerf_samples = 16']
+  assert equal_time.config_differences(plain, equal_time.timed_config(['configs/cpu.gin'], []))
+
+
+def test_train_curves_record_the_config_they_were_trained_with():
+  """The curve that equal time is measured on records its run's config, and it is the shipped
+  dof_grid.gin's (if the config changes, the curve must be retrained or the README says so)."""
+  import json
+  with open(os.path.join(RESULTS, 'dof_grid_n24_train_curve.json')) as f:
+    curve = json.load(f)
+  assert equal_time.config_differences(
+      curve['config_gin'], equal_time.timed_config(['configs/dof_grid.gin'], [])) == []
+
+
 def test_blur_quality_selects_named_settings_and_names_the_unknown():
   settings = [{'name': 's0'}, {'name': 's1'}, {'name': 's2'}]
   assert blur_quality.select_settings(settings, '', 'scene') == settings
