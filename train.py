@@ -1,7 +1,11 @@
 """Trains a model: python train.py --gin_configs=configs/cpu.gin [--gin_bindings=...].
 
-Resumes from the newest checkpoint in Config.checkpoint_dir. Appends one JSON line per
-`print_every` steps to checkpoint_dir/metrics.jsonl (and test-set metrics every `eval_every`).
+Resumes from the newest checkpoint in Config.checkpoint_dir, if the run there was trained with
+the same config (its config.gin, compared binding by binding, where it writes and how often it
+reports aside); a different config is an error that names the differing bindings, unless
+--allow_config_change (the old config is then kept as config_until_step_<N>.gin). Appends one
+JSON line per `print_every` steps to checkpoint_dir/metrics.jsonl (and test-set metrics every
+`eval_every`).
 """
 
 import json
@@ -19,6 +23,7 @@ from internal import checkpoints
 from internal import cli
 from internal import configs
 from internal import datasets
+from internal import errors
 from internal import evaluation
 from internal import filters
 from internal import models
@@ -28,10 +33,17 @@ from internal import train_utils
 def main(argv: list[str]) -> None:
   parser = cli.ArgumentParser(description=__doc__)
   cli.add_gin_flags(parser)
+  parser.add_argument('--allow_config_change', action='store_true',
+                      help='resume the run in Config.checkpoint_dir even where its config.gin '
+                      'differs from this config (the differences are printed)')
   args = parser.parse_args(argv)
   config = configs.load_config(args.gin_configs, args.gin_bindings)
   if config.checkpoint_dir is None:
     raise cli.flag_error('Config.checkpoint_dir', 'not set')
+  manager = checkpoints.open_manager(config.checkpoint_dir, config.max_checkpoints_to_keep)
+  if manager.latest_step() is not None:  # Checked before the minutes of building and compiling.
+    check_resumed_config(config.checkpoint_dir, manager.latest_step(), gin.config_str(),
+                         args.allow_config_change)
   train_split = cli.load_split(config, 'train')
   test_split = cli.load_split(config, 'test') if config.eval_every else None
 
@@ -39,7 +51,6 @@ def main(argv: list[str]) -> None:
   model = train_utils.construct_model(config, train_split)
   report_priors(model, train_split)
   state = train_utils.create_train_state(model, config, mesh)
-  manager = checkpoints.open_manager(config.checkpoint_dir, config.max_checkpoints_to_keep)
   restored = checkpoints.restore_latest(manager, state)
   if restored is not None:
     state = restored
@@ -89,6 +100,33 @@ def main(argv: list[str]) -> None:
       interval_start += time.perf_counter() - save_start
   progress.close()
   manager.close()
+
+
+def check_resumed_config(checkpoint_dir: str, step: int, config_text: str,
+                         allow_change: bool) -> None:
+  """Raises FilteredNerfError where the run in `checkpoint_dir` (newest checkpoint `step`) was
+  trained with another config than `config_text` (gin.config_str()), naming the bindings that
+  differ; with `allow_change`, prints them instead and keeps the old config.gin as
+  config_until_step_<step>.gin. A run without config.gin is resumed with a warning."""
+  saved_path = os.path.join(checkpoint_dir, 'config.gin')
+  if not os.path.isfile(saved_path):
+    print(f'warning: {saved_path} is missing: resuming step {step} without checking its config',
+          file=sys.stderr)
+    return
+  with open(saved_path) as f:
+    saved = f.read()
+  differences = configs.config_differences(saved, config_text)
+  if not differences:
+    return
+  listing = '\n  '.join(differences)
+  if not allow_change:
+    raise errors.FilteredNerfError(
+        f'{saved_path}: the run there (checkpoint {step}) was trained with another config '
+        f'(- that run, + this one):\n  {listing}\nTrain into another directory (--gin_bindings='
+        '"Config.checkpoint_dir = \'...\'"), or pass --allow_config_change to resume it anyway')
+  print(f'warning: resuming checkpoint {step} with a changed config (- before, + now):\n  '
+        f'{listing}', file=sys.stderr)
+  cli.write_text_atomic(os.path.join(checkpoint_dir, f'config_until_step_{step}.gin'), saved)
 
 
 def report_priors(model: models.Model, split: datasets.SceneSplit) -> None:

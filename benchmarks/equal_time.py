@@ -23,7 +23,6 @@ curve that records no config. Writes results/<name>.{json,md,png}.
 """
 
 import argparse
-import difflib
 import json
 import sys
 
@@ -40,27 +39,6 @@ from cost_of_features import Variant, build, step_n
 from internal import cli
 from internal import configs
 from internal import evaluation
-
-# Bindings that say where a run writes and how often it reports, not what it learns or what a
-# step costs.
-RUN_BOOKKEEPING = ('Config.checkpoint_dir', 'Config.eval_every', 'Config.checkpoint_every',
-                   'Config.print_every', 'Config.max_checkpoints_to_keep')
-
-
-def learning_bindings(config_text: str) -> list[str]:
-  """The lines of a gin config string (gin.config_str()) that decide what a run learns, in
-  order: comments, blank lines and RUN_BOOKKEEPING bindings dropped."""
-  lines = [line.rstrip() for line in config_text.splitlines()]
-  return [line for line in lines if line and not line.startswith('#')
-          and line.split('=')[0].strip() not in RUN_BOOKKEEPING]
-
-
-def config_differences(trained: str, timed: str) -> list[str]:
-  """The binding lines only in `trained` ('- ' prefixed) or only in `timed` ('+ '), both gin
-  config strings compared by learning_bindings; empty when they learn the same."""
-  diff = difflib.ndiff(learning_bindings(trained), learning_bindings(timed))
-  return [line.rstrip() for line in diff if line[:2] in ('- ', '+ ')]
-
 
 def timed_config(gin_configs: list[str], bindings: list[str]) -> str:
   """Every binding that `gin_configs` then `bindings` parse to (gin.config_str())."""
@@ -80,7 +58,7 @@ def load_curve(path: str, timed: str) -> list[dict]:
     print(f'warning: {path} records no config (field "config_gin"; made before train_curve.py '
           'kept one): not checked against the timed config', file=sys.stderr)
   else:
-    differences = config_differences(result['config_gin'], timed)
+    differences = configs.config_differences(result['config_gin'], timed)
     if differences:
       print(f'warning: {path} was trained with another config than the one timed '
             '(- trained, + timed):\n  ' + '\n  '.join(differences), file=sys.stderr)

@@ -5,6 +5,7 @@ holds what the training and rendering loops need. Unknown or misspelled bindings
 """
 
 import dataclasses
+import difflib
 import os
 
 import gin
@@ -111,6 +112,34 @@ def parse_gin(gin_configs: list[str], gin_bindings: list[str]) -> None:
       what = source if is_file else f'--gin_bindings={source!r}'
       message = ' '.join(str(e).split())  # One line.
       raise errors.FilteredNerfError(f'{what}: {message}') from e
+
+
+# Bindings that say where a run writes and how often it reports, not what it learns or what a
+# step costs.
+RUN_BOOKKEEPING = ('Config.checkpoint_dir', 'Config.eval_every', 'Config.checkpoint_every',
+                   'Config.print_every', 'Config.max_checkpoints_to_keep')
+
+
+def learning_bindings(config_text: str) -> list[str]:
+  """The bindings of a gin config string (gin.config_str()) that decide what a run learns, one
+  line each, in order: comments, blank lines and RUN_BOOKKEEPING bindings dropped, and a value
+  that gin wrapped onto indented continuation lines joined back onto its binding's line."""
+  bindings = []
+  for line in config_text.splitlines():
+    if not line.strip() or line.startswith('#'):
+      continue
+    if line[0].isspace() and bindings:  # A continuation (gin wraps long values).
+      bindings[-1] = bindings[-1].removesuffix('\\').rstrip() + ' ' + line.strip()
+    else:
+      bindings.append(line.rstrip())
+  return [b for b in bindings if b.split('=')[0].strip() not in RUN_BOOKKEEPING]
+
+
+def config_differences(before: str, after: str) -> list[str]:
+  """The binding lines only in `before` ('- ' prefixed) or only in `after` ('+ '), both gin
+  config strings compared by learning_bindings; empty when they learn the same."""
+  diff = difflib.ndiff(learning_bindings(before), learning_bindings(after))
+  return [line.rstrip() for line in diff if line[:2] in ('- ', '+ ')]
 
 
 def load_config(gin_configs: list[str], gin_bindings: list[str]) -> Config:

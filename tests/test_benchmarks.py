@@ -19,6 +19,7 @@ import empty_space  # noqa: E402
 import equal_time  # noqa: E402
 import latest_tables  # noqa: E402
 import time_vs_error  # noqa: E402
+from internal import configs  # noqa: E402
 from internal import errors  # noqa: E402
 
 
@@ -172,12 +173,17 @@ def test_equal_time_compares_configs_by_content_not_by_name():
   plain = equal_time.timed_config(['configs/dof_grid.gin'], [])
   restated = equal_time.timed_config(['configs/dof_grid.gin'],
                                      ['Model.num_nerf_samples = 24',
-                                      "Config.checkpoint_dir = 'elsewhere'"])
+                                      f"Config.checkpoint_dir = '{'/long' * 20}'"])
   other = equal_time.timed_config(['configs/dof_grid.gin'], ['Model.num_nerf_samples = 16'])
-  assert equal_time.config_differences(plain, restated) == []
-  assert equal_time.config_differences(plain, other) == ['- Model.num_nerf_samples = 24',
+  assert configs.config_differences(plain, restated) == []
+  assert configs.config_differences(plain, other) == ['- Model.num_nerf_samples = 24',
                                                          '+ Model.num_nerf_samples = 16']
-  assert equal_time.config_differences(plain, equal_time.timed_config(['configs/cpu.gin'], []))
+  assert configs.config_differences(plain, equal_time.timed_config(['configs/cpu.gin'], []))
+  # gin wraps a long value onto a continuation line; it still belongs to its binding.
+  long_path = equal_time.timed_config(['configs/dof_grid.gin'],
+                                      [f"Config.data_dir = '{'/d' * 40}'"])
+  assert configs.config_differences(plain, long_path) == [
+      "- Config.data_dir = 'data/stilllife'", f"+ Config.data_dir = '{'/d' * 40}'"]
 
 
 def test_train_curves_record_the_config_they_were_trained_with():
@@ -186,7 +192,7 @@ def test_train_curves_record_the_config_they_were_trained_with():
   import json
   with open(os.path.join(RESULTS, 'dof_grid_n24_train_curve.json')) as f:
     curve = json.load(f)
-  assert equal_time.config_differences(
+  assert configs.config_differences(
       curve['config_gin'], equal_time.timed_config(['configs/dof_grid.gin'], [])) == []
 
 

@@ -1,7 +1,7 @@
 """Training end to end on tiny scenes: the loss falls, checkpoints round-trip, resuming after an
 interruption (an exception or SIGKILL at random points) continues the same run, a damaged
-checkpoint is reported in one line, the same seed repeats a run exactly, and data parallelism
-matches one device."""
+checkpoint is reported in one line, a run is resumed only under its own config, the same seed
+repeats a run exactly, and data parallelism matches one device."""
 
 import json
 import os
@@ -13,6 +13,7 @@ import sys
 import time
 
 import cv2
+import gin
 import jax
 import numpy as np
 import pytest
@@ -402,17 +403,64 @@ def _snapshot(folder: str) -> dict[str, int]:
       os.path.join(root, name)) for root, _, names in os.walk(folder) for name in names}
 
 
+def _debug_run_without_training(scene_dir, run_dir):
+  """What a debug.gin run leaves in `run_dir` (checkpoints 20 and 40, config.gin), from an
+  untrained state; returns that state."""
+  config = configs.load_config(['configs/debug.gin'], [f"Config.data_dir = '{scene_dir}'"])
+  config_text = gin.config_str()
+  model = train_utils.construct_model(config, datasets.load_split(scene_dir, 'train'))
+  like = train_utils.create_train_state(model, config, train_utils.make_mesh())
+  manager = checkpoints.open_manager(run_dir, 3)
+  for step in (20, 40):
+    checkpoints.save(manager, step, like.replace(step=like.step + step))
+  manager.close()
+  with open(os.path.join(run_dir, 'config.gin'), 'w') as f:
+    f.write(config_text)
+  return like
+
+
+def test_resuming_a_run_trained_with_another_config_is_refused(blender_scene, tmp_path, capsys):
+  """train.py resumes a run only under the config it was trained with (bookkeeping aside): a
+  changed binding is an error naming both lines, before anything is built or written;
+  --allow_config_change resumes it and keeps the old config."""
+  run_dir = str(tmp_path / 'run')
+  _debug_run_without_training(blender_scene, run_dir)
+  saved = (tmp_path / 'run' / 'config.gin').read_text()
+  bindings = [f"Config.data_dir = '{blender_scene}'"]
+  configs.load_config(['configs/debug.gin'], bindings + ['Config.print_every = 7',
+                                                         "Config.checkpoint_dir = 'x'"])
+  train.check_resumed_config(run_dir, 40, gin.config_str(), allow_change=False)  # Bookkeeping.
+  configs.load_config(['configs/debug.gin'], bindings + ['Config.max_steps = 60'])
+  changed = gin.config_str()
+  with pytest.raises(FilteredNerfError) as info:
+    train.check_resumed_config(run_dir, 40, changed, allow_change=False)
+  message = str(info.value)
+  assert message.startswith(f'{run_dir}/config.gin: the run there (checkpoint 40)'), message
+  assert '- Config.max_steps = 40\n  + Config.max_steps = 60\n' in message, message
+  assert '--allow_config_change' in message and 'Config.checkpoint_dir' in message, message
+
+  train.check_resumed_config(run_dir, 40, changed, allow_change=True)
+  assert '+ Config.max_steps = 60' in capsys.readouterr().err
+  assert (tmp_path / 'run' / 'config_until_step_40.gin').read_text() == saved
+  (tmp_path / 'run' / 'config_until_step_40.gin').unlink()
+
+  # The command: exit code 2, the error on stderr, the run folder untouched.
+  before = _snapshot(run_dir)
+  process = subprocess.run([sys.executable, os.path.join(REPO, 'train.py'),
+                            *_args(blender_scene, run_dir, 'Config.max_steps = 60')],
+                           cwd=REPO, capture_output=True, text=True, timeout=300)
+  assert process.returncode == 2, process.stderr[-3000:]
+  assert process.stderr.startswith(f'error: {run_dir}/config.gin: the run there'), (
+      process.stderr[-3000:])
+  assert 'Traceback' not in process.stderr and not process.stdout
+  assert _snapshot(run_dir) == before
+
+
 # orbax leaves the reads of a failed restore running, and they raise when garbage-collected.
 @pytest.mark.filterwarnings('ignore::pytest.PytestUnraisableExceptionWarning')
 def test_a_damaged_checkpoint_is_reported_in_one_line_naming_its_folder(blender_scene, tmp_path):
-  config = configs.load_config(['configs/debug.gin'], [f"Config.data_dir = '{blender_scene}'"])
-  model = train_utils.construct_model(config, datasets.load_split(blender_scene, 'train'))
-  like = train_utils.create_train_state(model, config, train_utils.make_mesh())
   run_dir = str(tmp_path / 'run')
-  manager = checkpoints.open_manager(run_dir, 3)
-  for step in (20, 40):  # What a debug.gin run leaves.
-    checkpoints.save(manager, step, like.replace(step=like.step + step))
-  manager.close()
+  like = _debug_run_without_training(blender_scene, run_dir)
   restore = lambda folder: checkpoints.restore_latest(checkpoints.open_manager(folder, 3), like)
 
   for corruption in CHECKPOINT_CORRUPTIONS:  # Every corruption, through the restore function.
