@@ -40,12 +40,12 @@ def main(argv: list[str]) -> None:
   config = configs.load_config(args.gin_configs, args.gin_bindings)
   if config.checkpoint_dir is None:
     raise cli.flag_error('Config.checkpoint_dir', 'not set')
+  train_split = cli.load_split(config, 'train')
+  test_split = cli.load_split(config, 'test') if config.eval_every else None
   manager = checkpoints.open_manager(config.checkpoint_dir, config.max_checkpoints_to_keep)
   if manager.latest_step() is not None:  # Checked before the minutes of building and compiling.
     check_resumed_config(config.checkpoint_dir, manager.latest_step(), gin.config_str(),
                          args.allow_config_change)
-  train_split = cli.load_split(config, 'train')
-  test_split = cli.load_split(config, 'test') if config.eval_every else None
 
   mesh = train_utils.make_mesh()
   model = train_utils.construct_model(config, train_split)
