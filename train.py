@@ -42,9 +42,11 @@ def main(argv: list[str]) -> None:
     raise cli.flag_error('Config.checkpoint_dir', 'not set')
   train_split = cli.load_split(config, 'train')
   test_split = cli.load_split(config, 'test') if config.eval_every else None
+  config_text = gin.config_str()
   manager = checkpoints.open_manager(config.checkpoint_dir, config.max_checkpoints_to_keep)
-  if manager.latest_step() is not None:  # Checked before the minutes of building and compiling.
-    check_resumed_config(config.checkpoint_dir, manager.latest_step(), gin.config_str(),
+  resumed_step = manager.latest_step()
+  if resumed_step is not None:  # Checked before the minutes of building and compiling.
+    check_resumed_config(config.checkpoint_dir, resumed_step, config_text,
                          args.allow_config_change)
 
   mesh = train_utils.make_mesh()
@@ -56,8 +58,7 @@ def main(argv: list[str]) -> None:
     state = restored
   start_step = int(state.step)
   metrics_log = MetricsLog(os.path.join(config.checkpoint_dir, 'metrics.jsonl'), start_step)
-  cli.write_text_atomic(os.path.join(config.checkpoint_dir, 'config.gin'),
-                        gin.config_str())
+  cli.write_text_atomic(os.path.join(config.checkpoint_dir, 'config.gin'), config_text)
 
   view_weights = (camera_utils.view_balance_weights(train_split.camtoworlds)
                   if config.view_sampling == 'balanced' else None)
