@@ -58,7 +58,8 @@ def main(argv: list[str]) -> None:
     state = restored
   start_step = int(state.step)
   metrics_log = MetricsLog(os.path.join(config.checkpoint_dir, 'metrics.jsonl'), start_step)
-  cli.write_text_atomic(os.path.join(config.checkpoint_dir, 'config.gin'), config_text)
+  cli.write_text_atomic(os.path.join(config.checkpoint_dir, configs.SAVED_CONFIG_NAME),
+                        config_text)
 
   view_weights = (camera_utils.view_balance_weights(train_split.camtoworlds)
                   if config.view_sampling == 'balanced' else None)
@@ -109,14 +110,11 @@ def check_resumed_config(checkpoint_dir: str, step: int, config_text: str,
   trained with another config than `config_text` (gin.config_str()), naming the bindings that
   differ; with `allow_change`, prints them instead and keeps the old config.gin as
   config_until_step_<step>.gin. A run without config.gin is resumed with a warning."""
-  saved_path = os.path.join(checkpoint_dir, 'config.gin')
-  if not os.path.isfile(saved_path):
+  saved_path, saved, differences = configs.saved_config_differences(checkpoint_dir, config_text)
+  if saved is None:
     print(f'warning: {saved_path} is missing: resuming step {step} without checking its config',
           file=sys.stderr)
     return
-  with open(saved_path) as f:
-    saved = f.read()
-  differences = configs.config_differences(saved, config_text)
   if not differences:
     return
   listing = '\n  '.join(differences)

@@ -8,6 +8,8 @@ import sys
 import tempfile
 from typing import Callable, NoReturn
 
+import gin
+
 from internal import checkpoints
 from internal import configs
 from internal import datasets
@@ -77,7 +79,23 @@ def load_trained_model(config: configs.Config, split: datasets.SceneSplit
   if state is None:
     raise flag_error('Config.checkpoint_dir', f'{config.checkpoint_dir}: no checkpoint found '
                      '(train first)')
+  warn_if_trained_with_another_config(config.checkpoint_dir, int(state.step))
   return model, state.params, int(state.step)
+
+
+def warn_if_trained_with_another_config(checkpoint_dir: str, step: int) -> None:
+  """Warns (stderr) where the run in `checkpoint_dir` was trained with other bindings than the
+  config parsed now (gin.config_str(); RUN_BOOKKEEPING aside), naming them. Only a warning:
+  rendering a model under other bindings (another prior, a sample count) is sometimes meant, and
+  the model is used as parsed now; a changed architecture already fails at the restore."""
+  path, saved, differences = configs.saved_config_differences(checkpoint_dir, gin.config_str())
+  if saved is None:
+    print(f'warning: {path} is missing: cannot check the config checkpoint {step} was trained '
+          'with', file=sys.stderr)
+  elif differences:
+    listing = '\n  '.join(differences)
+    print(f'warning: {path}: checkpoint {step} was trained with another config; using the one '
+          f'given now (- trained, + now):\n  {listing}', file=sys.stderr)
 
 
 def write_text_atomic(path: str, text: str) -> None:

@@ -114,10 +114,13 @@ def parse_gin(gin_configs: list[str], gin_bindings: list[str]) -> None:
       raise errors.FilteredNerfError(f'{what}: {message}') from e
 
 
-# Bindings that say where a run writes and how often it reports, not what it learns or what a
-# step costs.
+# Bindings that say where a run writes, how often it reports and in what chunks it renders, not
+# what it learns or what a step costs.
 RUN_BOOKKEEPING = ('Config.checkpoint_dir', 'Config.eval_every', 'Config.checkpoint_every',
-                   'Config.print_every', 'Config.max_checkpoints_to_keep')
+                   'Config.print_every', 'Config.max_checkpoints_to_keep',
+                   'Config.render_chunk_size')
+# The config a training run writes into its checkpoint_dir (train.py), as gin.config_str().
+SAVED_CONFIG_NAME = 'config.gin'
 
 
 def learning_bindings(config_text: str) -> list[str]:
@@ -140,6 +143,22 @@ def config_differences(before: str, after: str) -> list[str]:
   config strings compared by learning_bindings; empty when they learn the same."""
   diff = difflib.ndiff(learning_bindings(before), learning_bindings(after))
   return [line.rstrip() for line in diff if line[:2] in ('- ', '+ ')]
+
+
+def saved_config_differences(checkpoint_dir: str, config_text: str
+                             ) -> tuple[str, str | None, list[str]]:
+  """How the config a run was trained with differs from `config_text` (gin.config_str()).
+
+  Returns:
+    (path of checkpoint_dir's SAVED_CONFIG_NAME, its text or None where it is missing,
+    config_differences(that text, config_text): '- ' lines the run's, '+ ' lines config_text's).
+  """
+  path = os.path.join(checkpoint_dir, SAVED_CONFIG_NAME)
+  if not os.path.isfile(path):
+    return path, None, []
+  with open(path) as f:
+    saved = f.read()
+  return path, saved, config_differences(saved, config_text)
 
 
 def load_config(gin_configs: list[str], gin_bindings: list[str]) -> Config:

@@ -21,6 +21,7 @@ import pytest
 import train
 from internal import camera_utils
 from internal import checkpoints
+from internal import cli
 from internal import configs
 from internal import datasets
 from internal import train_utils
@@ -454,6 +455,31 @@ def test_resuming_a_run_trained_with_another_config_is_refused(blender_scene, tm
       process.stderr[-3000:])
   assert 'Traceback' not in process.stderr and not process.stdout
   assert _snapshot(run_dir) == before
+
+
+def test_rendering_a_model_under_another_config_warns(blender_scene, tmp_path, capsys):
+  """render.py, eval.py and the benchmarks load a model through cli.load_trained_model, which
+  warns where the run was trained with other bindings than those given now (naming them) and
+  where its config.gin is missing; bookkeeping bindings, render chunks included, say nothing."""
+  run_dir = str(tmp_path / 'run')
+  _debug_run_without_training(blender_scene, run_dir)
+  bindings = [f"Config.data_dir = '{blender_scene}'", f"Config.checkpoint_dir = '{run_dir}'"]
+
+  def load(*extra):
+    config = configs.load_config(['configs/debug.gin'], bindings + list(extra))
+    step = cli.load_trained_model(config, cli.load_split(config, 'train'))[2]
+    return step, capsys.readouterr().err
+
+  assert load('Config.render_chunk_size = 32', 'Config.print_every = 3') == (40, '')
+  step, err = load('LensFilter.sharp_fraction = 0.25', 'Config.max_steps = 60')
+  assert step == 40
+  assert err.startswith(f'warning: {run_dir}/config.gin: checkpoint 40 was trained with another '
+                        'config; using the one given now (- trained, + now):\n  '), err
+  assert '- Config.max_steps = 40\n  + Config.max_steps = 60\n' in err, err
+  assert '+ LensFilter.sharp_fraction = 0.25' in err, err
+  os.remove(os.path.join(run_dir, 'config.gin'))
+  assert load()[1] == (f'warning: {run_dir}/config.gin is missing: cannot check the config '
+                       'checkpoint 40 was trained with\n')
 
 
 # orbax leaves the reads of a failed restore running, and they raise when garbage-collected.
