@@ -43,11 +43,14 @@ def main(argv: list[str]) -> None:
   train_split = cli.load_split(config, 'train')
   test_split = cli.load_split(config, 'test') if config.eval_every else None
   config_text = gin.config_str()
+  # On several hosts (a shared checkpoint_dir) one process writes the run's own files; orbax
+  # coordinates the checkpoints itself.
+  primary = jax.process_index() == 0
   manager = checkpoints.open_manager(config.checkpoint_dir, config.max_checkpoints_to_keep)
   resumed_step = manager.latest_step()
   if resumed_step is not None:  # Checked before the minutes of building and compiling.
     check_resumed_config(config.checkpoint_dir, resumed_step, config_text,
-                         args.allow_config_change)
+                         args.allow_config_change, keep_old_config=primary)
 
   mesh = train_utils.make_mesh()
   model = train_utils.construct_model(config, train_split)
@@ -57,9 +60,11 @@ def main(argv: list[str]) -> None:
   if restored is not None:
     state = restored
   start_step = int(state.step)
-  metrics_log = MetricsLog(os.path.join(config.checkpoint_dir, 'metrics.jsonl'), start_step)
-  cli.write_text_atomic(os.path.join(config.checkpoint_dir, configs.SAVED_CONFIG_NAME),
-                        config_text)
+  metrics_log = MetricsLog(os.path.join(config.checkpoint_dir, 'metrics.jsonl'), start_step,
+                           writes=primary)
+  if primary:
+    cli.write_text_atomic(os.path.join(config.checkpoint_dir, configs.SAVED_CONFIG_NAME),
+                          config_text)
 
   view_weights = (camera_utils.view_balance_weights(train_split.camtoworlds)
                   if config.view_sampling == 'balanced' else None)
@@ -105,11 +110,12 @@ def main(argv: list[str]) -> None:
 
 
 def check_resumed_config(checkpoint_dir: str, step: int, config_text: str,
-                         allow_change: bool) -> None:
+                         allow_change: bool, keep_old_config: bool = True) -> None:
   """Raises FilteredNerfError where the run in `checkpoint_dir` (newest checkpoint `step`) was
   trained with another config than `config_text` (gin.config_str()), naming the bindings that
-  differ; with `allow_change`, prints them instead and keeps the old config.gin as
-  config_until_step_<step>.gin. A run without config.gin is resumed with a warning."""
+  differ; with `allow_change`, prints them instead and (with `keep_old_config`, which one
+  process of several hosts has) keeps the old config.gin as config_until_step_<step>.gin. A run
+  without config.gin is resumed with a warning."""
   saved_path, saved, differences = configs.saved_config_differences(checkpoint_dir, config_text)
   if saved is None:
     print(f'warning: {saved_path} is missing: resuming step {step} without checking its config',
@@ -125,7 +131,8 @@ def check_resumed_config(checkpoint_dir: str, step: int, config_text: str,
         '"Config.checkpoint_dir = \'...\'"), or pass --allow_config_change to resume it anyway')
   print(f'warning: resuming checkpoint {step} with a changed config (- before, + now):\n  '
         f'{listing}', file=sys.stderr)
-  cli.write_text_atomic(os.path.join(checkpoint_dir, f'config_until_step_{step}.gin'), saved)
+  if keep_old_config:
+    cli.write_text_atomic(os.path.join(checkpoint_dir, f'config_until_step_{step}.gin'), saved)
 
 
 def report_priors(model: models.Model, split: datasets.SceneSplit) -> None:
@@ -143,11 +150,14 @@ class MetricsLog:
   """metrics.jsonl: one JSON object per line, each with 'step' and 'train_seconds'.
 
   On resume, lines past the restored step (written after the last checkpoint) are dropped, so the
-  log stays continuous, and training time carries on from the last kept line.
+  log stays continuous, and training time carries on from the last kept line. With `writes`
+  False (the other processes of a run on several hosts) it only reads: the file is the primary
+  process's, and every process appending to it would repeat each line.
   """
 
-  def __init__(self, path: str, resume_step: int):
+  def __init__(self, path: str, resume_step: int, writes: bool = True):
     self.path = path
+    self.writes = writes
     kept = []
     if os.path.exists(path):
       with open(path) as f:
@@ -161,10 +171,13 @@ class MetricsLog:
           if record.get('step', 0) > resume_step:
             break
           kept.append(record)
-    cli.write_text_atomic(path, ''.join(json.dumps(r) + '\n' for r in kept))
+    if writes:
+      cli.write_text_atomic(path, ''.join(json.dumps(r) + '\n' for r in kept))
     self.train_seconds = kept[-1].get('train_seconds', 0.0) if kept else 0.0
 
   def write(self, record: dict) -> None:
+    if not self.writes:
+      return
     record = dict(record, train_seconds=self.train_seconds, time=time.time())
     with open(self.path, 'a') as f:
       f.write(json.dumps(record) + '\n')

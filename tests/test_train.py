@@ -440,6 +440,10 @@ def test_resuming_a_run_trained_with_another_config_is_refused(blender_scene, tm
   assert '- Config.max_steps = 40\n  + Config.max_steps = 60\n' in message, message
   assert '--allow_config_change' in message and 'Config.checkpoint_dir' in message, message
 
+  # Another process of a run on several hosts prints the differences and writes nothing.
+  train.check_resumed_config(run_dir, 40, changed, allow_change=True, keep_old_config=False)
+  assert '+ Config.max_steps = 60' in capsys.readouterr().err
+  assert not (tmp_path / 'run' / 'config_until_step_40.gin').exists()
   train.check_resumed_config(run_dir, 40, changed, allow_change=True)
   assert '+ Config.max_steps = 60' in capsys.readouterr().err
   assert (tmp_path / 'run' / 'config_until_step_40.gin').read_text() == saved
@@ -455,6 +459,23 @@ def test_resuming_a_run_trained_with_another_config_is_refused(blender_scene, tm
       process.stderr[-3000:])
   assert 'Traceback' not in process.stderr and not process.stdout
   assert _snapshot(run_dir) == before
+
+
+def test_metrics_log_resumes_at_the_step_and_only_the_primary_process_writes(tmp_path):
+  """On resume the log keeps the lines up to the restored step (a line cut short by a kill ends
+  it) and carries the training time on; a reading-only log (another host's process) neither
+  truncates nor appends."""
+  path = tmp_path / 'metrics.jsonl'
+  lines = [json.dumps({'step': s, 'train_seconds': float(s)}) for s in (10, 20, 30)]
+  path.write_text('\n'.join(lines) + '\n{"step": 4')
+  before = path.read_text()
+  reader = train.MetricsLog(str(path), 20, writes=False)
+  reader.write({'step': 21})
+  assert path.read_text() == before and reader.train_seconds == 20.0
+  log = train.MetricsLog(str(path), 20)
+  assert log.train_seconds == 20.0 and path.read_text() == '\n'.join(lines[:2]) + '\n'
+  log.write({'step': 21})
+  assert [json.loads(l)['step'] for l in path.read_text().splitlines()] == [10, 20, 21]
 
 
 def test_rendering_a_model_under_another_config_warns(blender_scene, tmp_path, capsys):
