@@ -6,6 +6,13 @@ reports aside); a different config is an error that names the differing bindings
 --allow_config_change (the old config is then kept as config_until_step_<N>.gin). Appends one
 JSON line per `print_every` steps to checkpoint_dir/metrics.jsonl (and test-set metrics every
 `eval_every`).
+
+On several hosts (or several processes of one), start the same command in every process with
+--distributed: JAX's own runtime (jax.distributed.initialize) joins them, detecting Slurm, Open
+MPI and Cloud TPU clusters by itself; elsewhere add --coordinator_address HOST:PORT
+--num_processes N --process_id I. Every process draws the same global batch and feeds its own
+devices' share of it; checkpoints are written together (orbax), metrics.jsonl and config.gin by
+process 0.
 """
 
 import json
@@ -36,7 +43,21 @@ def main(argv: list[str]) -> None:
   parser.add_argument('--allow_config_change', action='store_true',
                       help='resume the run in Config.checkpoint_dir even where its config.gin '
                       'differs from this config (the differences are printed)')
+  parser.add_argument('--distributed', action='store_true',
+                      help='one process of a run over several (see the module docstring)')
+  parser.add_argument('--coordinator_address', default=None,
+                      help='with --distributed outside Slurm/Open MPI/TPU: process 0\'s HOST:PORT')
+  parser.add_argument('--num_processes', type=int, default=None,
+                      help='with --coordinator_address: how many processes the run has')
+  parser.add_argument('--process_id', type=int, default=None,
+                      help='with --coordinator_address: this process\'s index, 0 to N - 1')
   args = parser.parse_args(argv)
+  process_flags = (args.coordinator_address, args.num_processes, args.process_id)
+  if args.distributed:  # Before anything asks JAX for its devices.
+    join_processes(*process_flags)
+  elif any(v is not None for v in process_flags):
+    raise cli.flag_error('--coordinator_address', 'and --num_processes, --process_id need '
+                         '--distributed')
   config = configs.load_config(args.gin_configs, args.gin_bindings)
   if config.checkpoint_dir is None:
     raise cli.flag_error('Config.checkpoint_dir', 'not set')
@@ -107,6 +128,22 @@ def main(argv: list[str]) -> None:
       interval_start += time.perf_counter() - save_start
   progress.close()
   manager.close()
+
+
+def join_processes(coordinator_address: str | None, num_processes: int | None,
+                   process_id: int | None) -> None:
+  """Joins this process to a multi-process run with jax.distributed.initialize: the three
+  values together, or none of them (the cluster environment provides them)."""
+  given = [v is not None for v in (coordinator_address, num_processes, process_id)]
+  if any(given) and not all(given):
+    raise cli.flag_error('--coordinator_address', 'give it with --num_processes and '
+                         '--process_id, or none of the three (detected on Slurm, Open MPI, TPU)')
+  if all(given) and not 0 <= process_id < num_processes:
+    raise cli.flag_error('--process_id', f'must be in [0, {num_processes}), got {process_id}')
+  try:
+    jax.distributed.initialize(coordinator_address, num_processes, process_id)
+  except (ValueError, RuntimeError) as e:  # No cluster detected, coordinator unreachable, ...
+    raise errors.FilteredNerfError(f'--distributed: {" ".join(str(e).split())}') from e
 
 
 def check_resumed_config(checkpoint_dir: str, step: int, config_text: str,

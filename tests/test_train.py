@@ -8,6 +8,7 @@ import os
 import random
 import shutil
 import signal
+import socket
 import subprocess
 import sys
 import time
@@ -161,6 +162,43 @@ def test_data_parallel_over_two_devices_matches_one(blender_scene):
                           cwd=REPO, env=env, capture_output=True, text=True, timeout=300)
   assert result.returncode == 0, result.stderr[-3000:]
   assert 'OK' in result.stdout
+
+
+def _free_port() -> int:
+  with socket.socket() as sock:
+    sock.bind(('127.0.0.1', 0))
+    return sock.getsockname()[1]
+
+
+@pytest.mark.slow
+def test_two_processes_joined_by_jax_distributed_train_as_one_with_two_devices(
+    blender_scene, tmp_path):
+  """train.py --distributed: two processes of one device each (JAX's runtime, gloo on CPU)
+  train the run one process with two devices trains, to float tolerance; process 0 alone writes
+  metrics.jsonl (one line per print step) and config.gin."""
+  port = _free_port()
+  joined, single = str(tmp_path / 'joined'), str(tmp_path / 'single')
+  env = dict(os.environ, XLA_FLAGS='--xla_force_host_platform_device_count=1')
+  processes = [subprocess.Popen(
+      [sys.executable, os.path.join(REPO, 'train.py'), *_args(blender_scene, joined),
+       '--distributed', '--coordinator_address', f'127.0.0.1:{port}', '--num_processes', '2',
+       '--process_id', str(i)], cwd=REPO, env=env, stdout=subprocess.PIPE,
+      stderr=subprocess.PIPE, text=True) for i in range(2)]
+  two_devices = subprocess.run(
+      [sys.executable, os.path.join(REPO, 'train.py'), *_args(blender_scene, single)], cwd=REPO,
+      env=dict(os.environ, XLA_FLAGS='--xla_force_host_platform_device_count=2'),
+      capture_output=True, text=True, timeout=600)
+  assert two_devices.returncode == 0, two_devices.stderr[-3000:]
+  for process in processes:
+    _, err = process.communicate(timeout=600)
+    assert process.returncode == 0, err[-3000:]
+  assert [m['step'] for m in _metrics(joined)] == [10, 20, 30, 40]
+  assert os.path.isfile(os.path.join(joined, 'config.gin'))
+  final = [_final_params(blender_scene, run) for run in (joined, single)]
+  assert int(final[0].step) == int(final[1].step) == 40
+  for a, b in zip(jax.tree_util.tree_leaves(final[0].params),
+                  jax.tree_util.tree_leaves(final[1].params)):
+    np.testing.assert_allclose(a, b, rtol=2e-3, atol=2e-5)
 
 
 def test_a_non_finite_step_is_skipped_and_counted(blender_scene):
