@@ -1,8 +1,8 @@
 """Trains a model: python train.py --gin_configs=configs/cpu.gin [--gin_bindings=...].
 
 Resumes from the newest checkpoint in Config.checkpoint_dir, if the run there was trained with
-the same config (its config.gin, compared binding by binding, where it writes and how often it
-reports aside); a different config is an error that names the differing bindings, unless
+the same config (its config.gin, compared binding by binding, where it writes, how often it
+reports and its render chunk size aside); a different config is an error that names the differing bindings, unless
 --allow_config_change (the old config is then kept as config_until_step_<N>.gin). Appends one
 JSON line per `print_every` steps to checkpoint_dir/metrics.jsonl (and test-set metrics every
 `eval_every`).
@@ -10,9 +10,10 @@ JSON line per `print_every` steps to checkpoint_dir/metrics.jsonl (and test-set 
 On several hosts (or several processes of one), start the same command in every process with
 --distributed: JAX's own runtime (jax.distributed.initialize) joins them, detecting Slurm, Open
 MPI and Cloud TPU clusters by itself; elsewhere add --coordinator_address HOST:PORT
---num_processes N --process_id I. Every process draws the same global batch and feeds its own
-devices' share of it; checkpoints are written together (orbax), metrics.jsonl and config.gin by
-process 0.
+--num_processes N --process_id I. Config.checkpoint_dir must be one folder shared by every
+process (checked). Every process draws the same batch indices and gathers the rays of its own
+devices' share; checkpoints are written together (orbax), metrics.jsonl and config.gin by
+process 0, which alone reports.
 """
 
 import json
@@ -22,6 +23,7 @@ import time
 
 import gin
 import jax
+from jax.experimental import multihost_utils
 import numpy as np
 import tqdm
 
@@ -52,32 +54,31 @@ def main(argv: list[str]) -> None:
   parser.add_argument('--process_id', type=int, default=None,
                       help='with --coordinator_address: this process\'s index, 0 to N - 1')
   args = parser.parse_args(argv)
-  process_flags = (args.coordinator_address, args.num_processes, args.process_id)
-  if args.distributed:  # Before anything asks JAX for its devices.
-    join_processes(*process_flags)
-  elif any(v is not None for v in process_flags):
-    raise cli.flag_error('--coordinator_address', 'and --num_processes, --process_id need '
-                         '--distributed')
+  # Before anything asks JAX for its devices.
+  join_processes(args.distributed, args.coordinator_address, args.num_processes, args.process_id)
   config = configs.load_config(args.gin_configs, args.gin_bindings)
   if config.checkpoint_dir is None:
     raise cli.flag_error('Config.checkpoint_dir', 'not set')
   train_split = cli.load_split(config, 'train')
   test_split = cli.load_split(config, 'test') if config.eval_every else None
   config_text = gin.config_str()
-  # On several hosts (a shared checkpoint_dir) one process writes the run's own files; orbax
-  # coordinates the checkpoints itself.
+  # On several hosts (a shared checkpoint_dir) one process writes the run's own files and
+  # reports; orbax coordinates the checkpoints itself.
   primary = jax.process_index() == 0
   manager = checkpoints.open_manager(config.checkpoint_dir, config.max_checkpoints_to_keep)
   resumed_step = manager.latest_step()
+  check_processes_agree(resumed_step, config.checkpoint_dir)
+  resume_differences = []
   if resumed_step is not None:  # Checked before the minutes of building and compiling.
-    check_resumed_config(config.checkpoint_dir, resumed_step, config_text,
-                         args.allow_config_change, keep_old_config=primary)
+    resume_differences = check_resumed_config(config.checkpoint_dir, resumed_step, config_text,
+                                              args.allow_config_change, keep_old_config=primary)
 
   mesh = train_utils.make_mesh()
   model = train_utils.construct_model(config, train_split)
-  report_priors(model, train_split)
+  if primary:
+    report_priors(model, train_split)
   state = train_utils.create_train_state(model, config, mesh)
-  restored = checkpoints.restore_latest(manager, state)
+  restored = checkpoints.restore_latest(manager, state, resume_differences)
   if restored is not None:
     state = restored
   start_step = int(state.step)
@@ -93,7 +94,7 @@ def main(argv: list[str]) -> None:
                                    view_weights)
   train_step = train_utils.make_train_step(model, config, mesh)
   progress = tqdm.tqdm(total=config.max_steps, initial=start_step, desc='train',
-                       dynamic_ncols=True, disable=None)
+                       dynamic_ncols=True, disable=None if primary else True)
   interval_start, interval_stats = time.perf_counter(), []
   for step in range(start_step + 1, config.max_steps + 1):
     state, stats = train_step(state, batcher(step - 1))
@@ -119,8 +120,9 @@ def main(argv: list[str]) -> None:
       result = evaluation.evaluate_split(render_fn, test_split, config.render_chunk_size)
       metrics_log.write({'step': step, 'test_psnr': result['mean']['psnr'],
                          'test_ssim': result['mean']['ssim']})
-      progress.write(f'step {step}: test PSNR {result["mean"]["psnr"]:.2f} dB, '
-                     f'SSIM {result["mean"]["ssim"]:.4f}')
+      if primary:
+        progress.write(f'step {step}: test PSNR {result["mean"]["psnr"]:.2f} dB, '
+                       f'SSIM {result["mean"]["ssim"]:.4f}')
       interval_start += time.perf_counter() - eval_start  # Evaluation is not training time.
     if step % config.checkpoint_every == 0 or step == config.max_steps:
       save_start = time.perf_counter()
@@ -130,36 +132,68 @@ def main(argv: list[str]) -> None:
   manager.close()
 
 
-def join_processes(coordinator_address: str | None, num_processes: int | None,
-                   process_id: int | None) -> None:
-  """Joins this process to a multi-process run with jax.distributed.initialize: the three
-  values together, or none of them (the cluster environment provides them)."""
-  given = [v is not None for v in (coordinator_address, num_processes, process_id)]
-  if any(given) and not all(given):
-    raise cli.flag_error('--coordinator_address', 'give it with --num_processes and '
-                         '--process_id, or none of the three (detected on Slurm, Open MPI, TPU)')
-  if all(given) and not 0 <= process_id < num_processes:
+PROCESS_FLAGS = ('--coordinator_address', '--num_processes', '--process_id')
+
+
+def join_processes(distributed: bool, coordinator_address: str | None,
+                   num_processes: int | None, process_id: int | None) -> None:
+  """With `distributed`, joins this process to a multi-process run (jax.distributed.initialize):
+  the three PROCESS_FLAGS values together, or none of them (Slurm, Open MPI and Cloud TPU
+  provide them). Raises FilteredNerfError naming the flags for an incomplete or bad set."""
+  values = (coordinator_address, num_processes, process_id)
+  given = [flag for flag, value in zip(PROCESS_FLAGS, values) if value is not None]
+  if not distributed:
+    if given:
+      raise cli.flag_error(', '.join(given), 'needs --distributed')
+    return
+  if given and len(given) < len(PROCESS_FLAGS):
+    missing = ' and '.join(f for f in PROCESS_FLAGS if f not in given)
+    raise cli.flag_error(', '.join(given), f'needs {missing} too (or none of the three where '
+                         'Slurm, Open MPI or Cloud TPU provide them)')
+  if given and num_processes < 1:
+    raise cli.flag_error('--num_processes', f'must be at least 1, got {num_processes}')
+  if given and not 0 <= process_id < num_processes:
     raise cli.flag_error('--process_id', f'must be in [0, {num_processes}), got {process_id}')
   try:
     jax.distributed.initialize(coordinator_address, num_processes, process_id)
   except (ValueError, RuntimeError) as e:  # No cluster detected, coordinator unreachable, ...
-    raise errors.FilteredNerfError(f'--distributed: {" ".join(str(e).split())}') from e
+    cause = ' '.join(str(e).split())
+    if given:
+      raise errors.FilteredNerfError(f'--distributed: {cause}') from e
+    raise errors.FilteredNerfError(
+        f'--distributed: no Slurm, Open MPI or Cloud TPU cluster found (jax: {cause}); give '
+        f'{", ".join(PROCESS_FLAGS)}') from e
+
+
+def check_processes_agree(resumed_step: int | None, checkpoint_dir: str) -> None:
+  """On several processes, raises FilteredNerfError (in every one) unless they all see the same
+  newest checkpoint (`resumed_step`, None for none) in `checkpoint_dir`: it must be one folder
+  that every process shares, or they would resume different runs and wait on each other."""
+  if jax.process_count() == 1:
+    return
+  steps = multihost_utils.process_allgather(np.int32(-1 if resumed_step is None else resumed_step))
+  steps = [int(s) for s in np.asarray(steps).reshape(-1)]
+  if len(set(steps)) > 1:
+    seen = ', '.join(f'process {i}: {"none" if s < 0 else s}' for i, s in enumerate(steps))
+    raise cli.flag_error('Config.checkpoint_dir', f'{checkpoint_dir}: the processes see '
+                         f'different newest checkpoints ({seen}); it must be one folder '
+                         'shared by every process')
 
 
 def check_resumed_config(checkpoint_dir: str, step: int, config_text: str,
-                         allow_change: bool, keep_old_config: bool = True) -> None:
+                         allow_change: bool, keep_old_config: bool = True) -> list[str]:
   """Raises FilteredNerfError where the run in `checkpoint_dir` (newest checkpoint `step`) was
   trained with another config than `config_text` (gin.config_str()), naming the bindings that
   differ; with `allow_change`, prints them instead and (with `keep_old_config`, which one
   process of several hosts has) keeps the old config.gin as config_until_step_<step>.gin. A run
-  without config.gin is resumed with a warning."""
+  without config.gin is resumed with a warning. Returns the differences (allowed ones only)."""
   saved_path, saved, differences = configs.saved_config_differences(checkpoint_dir, config_text)
   if saved is None:
     print(f'warning: {saved_path} is missing: resuming step {step} without checking its config',
           file=sys.stderr)
-    return
+    return []
   if not differences:
-    return
+    return []
   listing = '\n  '.join(differences)
   if not allow_change:
     raise errors.FilteredNerfError(
@@ -170,6 +204,7 @@ def check_resumed_config(checkpoint_dir: str, step: int, config_text: str,
         f'{listing}', file=sys.stderr)
   if keep_old_config:
     cli.write_text_atomic(os.path.join(checkpoint_dir, f'config_until_step_{step}.gin'), saved)
+  return differences
 
 
 def report_priors(model: models.Model, split: datasets.SceneSplit) -> None:

@@ -13,6 +13,7 @@ import hashlib
 import json
 import os
 import tempfile
+from typing import Sequence
 
 import jax
 import orbax.checkpoint as ocp
@@ -39,10 +40,14 @@ def save(manager: ocp.CheckpointManager, step: int, state) -> None:
     _write_file_list(os.path.join(str(manager.directory), str(step)))
 
 
-def restore_latest(manager: ocp.CheckpointManager, like):
+def restore_latest(manager: ocp.CheckpointManager, like,
+                   config_differences: Sequence[str] = ()):
   """The newest checkpoint restored with the structure, dtypes and shardings of `like`, or None.
 
   Raises FilteredNerfError naming the folder if the checkpoint is damaged or cannot be read.
+  `config_differences` (configs.config_differences of the run's config.gin and the config that
+  built `like`): where they are not empty and orbax cannot restore an intact checkpoint, the
+  error names them instead: a changed architecture, not damage, is then the likely cause.
   """
   step = manager.latest_step()
   if step is None:
@@ -55,6 +60,12 @@ def restore_latest(manager: ocp.CheckpointManager, like):
       return manager.restore(step, args=ocp.args.StandardRestore(abstract))
     except Exception as e:  # orbax raises many types for unreadable files; name the folder.
       damage = f'orbax cannot restore it: {_telling_message(e, path)}'
+      if config_differences:
+        listing = '\n  '.join(config_differences)
+        raise errors.FilteredNerfError(
+            f'{path}: checkpoint does not fit the model of the config given now ({damage}); '
+            f'its run was trained with another config (- trained, + now):\n  {listing}\n'
+            'Use the config it was trained with (its config.gin)') from e
   raise errors.FilteredNerfError(f'{path}: checkpoint is damaged or incomplete ({damage}); '
                                  'delete that folder to use the one before it')
 

@@ -73,22 +73,25 @@ def load_trained_model(config: configs.Config, split: datasets.SceneSplit
   mesh = train_utils.make_mesh()
   model = train_utils.construct_model(config, split)
   template = train_utils.create_train_state(model, config, mesh)
+  path, saved, differences = configs.saved_config_differences(
+      config.checkpoint_dir, gin.config_str(), configs.RUN_BOOKKEEPING + configs.TRAINING_ONLY)
   manager = checkpoints.open_manager(config.checkpoint_dir, config.max_checkpoints_to_keep)
-  state = checkpoints.restore_latest(manager, template)
+  state = checkpoints.restore_latest(manager, template, differences)
   manager.close()
   if state is None:
     raise flag_error('Config.checkpoint_dir', f'{config.checkpoint_dir}: no checkpoint found '
                      '(train first)')
-  warn_if_trained_with_another_config(config.checkpoint_dir, int(state.step))
+  _warn_of_config_differences(path, saved, differences, int(state.step))
   return model, state.params, int(state.step)
 
 
-def warn_if_trained_with_another_config(checkpoint_dir: str, step: int) -> None:
-  """Warns (stderr) where the run in `checkpoint_dir` was trained with other bindings than the
-  config parsed now (gin.config_str(); RUN_BOOKKEEPING aside), naming them. Only a warning:
-  rendering a model under other bindings (another prior, a sample count) is sometimes meant, and
-  the model is used as parsed now; a changed architecture already fails at the restore."""
-  path, saved, differences = configs.saved_config_differences(checkpoint_dir, gin.config_str())
+def _warn_of_config_differences(path: str, saved: str | None, differences: list[str],
+                               step: int) -> None:
+  """Warns (stderr) where a model is rendered under other bindings than it was trained with
+  (`differences` from configs.saved_config_differences of its config.gin at `path`, whose text
+  is `saved`, None where missing), naming them. Only a warning: rendering under another sample
+  count or encoding option is sometimes meant. (A changed architecture fails at the restore,
+  whose error names the same differences.)"""
   if saved is None:
     print(f'warning: {path} is missing: cannot check the config checkpoint {step} was trained '
           'with', file=sys.stderr)

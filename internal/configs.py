@@ -7,6 +7,7 @@ holds what the training and rendering loops need. Unknown or misspelled bindings
 import dataclasses
 import difflib
 import os
+from typing import Sequence
 
 import gin
 
@@ -119,14 +120,25 @@ def parse_gin(gin_configs: list[str], gin_bindings: list[str]) -> None:
 RUN_BOOKKEEPING = ('Config.checkpoint_dir', 'Config.eval_every', 'Config.checkpoint_every',
                    'Config.print_every', 'Config.max_checkpoints_to_keep',
                    'Config.render_chunk_size')
+# Bindings that shape training alone: a trained model renders the same under any value of them.
+TRAINING_ONLY = (
+    'Config.batch_size', 'Config.view_sampling', 'Config.max_steps', 'Config.lr_init',
+    'Config.lr_final', 'Config.lr_warmup_steps', 'Config.adam_beta1', 'Config.adam_beta2',
+    'Config.adam_eps', 'Config.grad_max_norm', 'Config.grid_lr_multiplier', 'Config.data_loss',
+    'Config.data_loss_space', 'Config.all_sharp_fraction', 'Config.interlevel_loss_mult',
+    'Config.distortion_loss_mult', 'Config.distortion_loss_rays', 'Config.seed',
+    'Model.anneal_slope', 'Model.stop_level_grad', 'Model.single_jitter', 'NerfMLP.init_scale',
+    'PropMLP.init_scale', 'LensFilter.aperture_range', 'LensFilter.sharp_fraction',
+    'MotionFilter.sharp_fraction', 'MotionFilter.magnitude_range')
 # The config a training run writes into its checkpoint_dir (train.py), as gin.config_str().
 SAVED_CONFIG_NAME = 'config.gin'
 
 
-def learning_bindings(config_text: str) -> list[str]:
+def learning_bindings(config_text: str, ignore: Sequence[str] = RUN_BOOKKEEPING) -> list[str]:
   """The bindings of a gin config string (gin.config_str()) that decide what a run learns, one
-  line each, in order: comments, blank lines and RUN_BOOKKEEPING bindings dropped, and a value
-  that gin wrapped onto indented continuation lines joined back onto its binding's line."""
+  line each, in order: comments, blank lines and the `ignore` bindings (default RUN_BOOKKEEPING)
+  dropped, and a value that gin wrapped onto indented continuation lines joined back onto its
+  binding's line."""
   bindings = []
   for line in config_text.splitlines():
     if not line.strip() or line.startswith('#'):
@@ -135,30 +147,34 @@ def learning_bindings(config_text: str) -> list[str]:
       bindings[-1] = bindings[-1].removesuffix('\\').rstrip() + ' ' + line.strip()
     else:
       bindings.append(line.rstrip())
-  return [b for b in bindings if b.split('=')[0].strip() not in RUN_BOOKKEEPING]
+  return [b for b in bindings if b.split('=')[0].strip() not in ignore]
 
 
-def config_differences(before: str, after: str) -> list[str]:
+def config_differences(before: str, after: str, ignore: Sequence[str] = RUN_BOOKKEEPING
+                       ) -> list[str]:
   """The binding lines only in `before` ('- ' prefixed) or only in `after` ('+ '), both gin
-  config strings compared by learning_bindings; empty when they learn the same."""
-  diff = difflib.ndiff(learning_bindings(before), learning_bindings(after))
+  config strings compared by learning_bindings (with `ignore`); empty when they learn the same
+  (for `ignore` = RUN_BOOKKEEPING + TRAINING_ONLY: when their models render the same)."""
+  diff = difflib.ndiff(learning_bindings(before, ignore), learning_bindings(after, ignore))
   return [line.rstrip() for line in diff if line[:2] in ('- ', '+ ')]
 
 
-def saved_config_differences(checkpoint_dir: str, config_text: str
+def saved_config_differences(checkpoint_dir: str, config_text: str,
+                             ignore: Sequence[str] = RUN_BOOKKEEPING
                              ) -> tuple[str, str | None, list[str]]:
   """How the config a run was trained with differs from `config_text` (gin.config_str()).
 
   Returns:
     (path of checkpoint_dir's SAVED_CONFIG_NAME, its text or None where it is missing,
-    config_differences(that text, config_text): '- ' lines the run's, '+ ' lines config_text's).
+    config_differences(that text, config_text, ignore): '- ' lines the run's, '+ ' lines
+    config_text's).
   """
   path = os.path.join(checkpoint_dir, SAVED_CONFIG_NAME)
   if not os.path.isfile(path):
     return path, None, []
   with open(path) as f:
     saved = f.read()
-  return path, saved, config_differences(saved, config_text)
+  return path, saved, config_differences(saved, config_text, ignore)
 
 
 def load_config(gin_configs: list[str], gin_bindings: list[str]) -> Config:

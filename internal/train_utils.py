@@ -136,8 +136,12 @@ class RayBatcher:
       views = rng.choice(len(self._view_weights), self._batch_size, p=self._view_weights)
       idx = views * self._pixels_per_view + rng.integers(0, self._pixels_per_view,
                                                          self._batch_size)
-    batch = Batch(rays=jax.tree_util.tree_map(lambda x: x[idx], self._rays), rgb=self._rgb[idx])
-    return jax.device_put(batch, self._sharding)
+    # Each process gathers only the rows of its own devices' shards (the same indices on every
+    # process): no host copy of the whole batch, no cross-process check that the copies agree.
+    def shard(rows: np.ndarray) -> jax.Array:
+      return jax.make_array_from_callback((self._batch_size,) + rows.shape[1:], self._sharding,
+                                          lambda index: rows[idx[index[0]]])
+    return Batch(rays=jax.tree_util.tree_map(shard, self._rays), rgb=shard(self._rgb))
 
 
 def _all_finite(tree) -> jax.Array:

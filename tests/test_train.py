@@ -170,35 +170,84 @@ def _free_port() -> int:
     return sock.getsockname()[1]
 
 
+def _joined_processes(scene_dir, run_dirs, *bindings):
+  """train.py in len(run_dirs) processes of one device each, joined by --distributed on a free
+  local port (process i trains into run_dirs[i]); the running Popen objects."""
+  port = _free_port()
+  env = dict(os.environ, XLA_FLAGS='--xla_force_host_platform_device_count=1')
+  return [subprocess.Popen(
+      [sys.executable, os.path.join(REPO, 'train.py'), *_args(scene_dir, run_dir, *bindings),
+       '--distributed', '--coordinator_address', f'127.0.0.1:{port}', '--num_processes',
+       str(len(run_dirs)), '--process_id', str(i)], cwd=REPO, env=env, stdout=subprocess.PIPE,
+      stderr=subprocess.PIPE, text=True) for i, run_dir in enumerate(run_dirs)]
+
+
+def _finish(processes, timeout=600):
+  """(return code, stderr) of each process; every one is killed if any does not end in time."""
+  try:
+    errs = [p.communicate(timeout=timeout)[1] for p in processes]
+    return [(p.returncode, err) for p, err in zip(processes, errs)]
+  finally:
+    for p in processes:
+      if p.poll() is None:
+        p.kill()
+
+
 @pytest.mark.slow
 def test_two_processes_joined_by_jax_distributed_train_as_one_with_two_devices(
     blender_scene, tmp_path):
   """train.py --distributed: two processes of one device each (JAX's runtime, gloo on CPU)
-  train the run one process with two devices trains, to float tolerance; process 0 alone writes
-  metrics.jsonl (one line per print step) and config.gin."""
-  port = _free_port()
+  train the run one process with two devices trains, to float tolerance, test-set evaluation
+  included; process 0 alone writes metrics.jsonl (each line once). Processes that see
+  different newest checkpoints (folders not shared) stop, all of them, naming the folder."""
   joined, single = str(tmp_path / 'joined'), str(tmp_path / 'single')
-  env = dict(os.environ, XLA_FLAGS='--xla_force_host_platform_device_count=1')
-  processes = [subprocess.Popen(
-      [sys.executable, os.path.join(REPO, 'train.py'), *_args(blender_scene, joined),
-       '--distributed', '--coordinator_address', f'127.0.0.1:{port}', '--num_processes', '2',
-       '--process_id', str(i)], cwd=REPO, env=env, stdout=subprocess.PIPE,
-      stderr=subprocess.PIPE, text=True) for i in range(2)]
+  eval_binding = 'Config.eval_every = 40'
+  processes = _joined_processes(blender_scene, [joined, joined], eval_binding)
   two_devices = subprocess.run(
-      [sys.executable, os.path.join(REPO, 'train.py'), *_args(blender_scene, single)], cwd=REPO,
+      [sys.executable, os.path.join(REPO, 'train.py'),
+       *_args(blender_scene, single, eval_binding)], cwd=REPO,
       env=dict(os.environ, XLA_FLAGS='--xla_force_host_platform_device_count=2'),
       capture_output=True, text=True, timeout=600)
+  finished = _finish(processes)
   assert two_devices.returncode == 0, two_devices.stderr[-3000:]
-  for process in processes:
-    _, err = process.communicate(timeout=600)
-    assert process.returncode == 0, err[-3000:]
-  assert [m['step'] for m in _metrics(joined)] == [10, 20, 30, 40]
-  assert os.path.isfile(os.path.join(joined, 'config.gin'))
+  for code, err in finished:
+    assert code == 0, err[-3000:]
+  metrics = [_metrics(run) for run in (joined, single)]
+  assert [m['step'] for m in metrics[0]] == [10, 20, 30, 40, 40]
+  assert metrics[0][-1]['test_psnr'] == pytest.approx(metrics[1][-1]['test_psnr'], abs=0.01)
   final = [_final_params(blender_scene, run) for run in (joined, single)]
   assert int(final[0].step) == int(final[1].step) == 40
   for a, b in zip(jax.tree_util.tree_leaves(final[0].params),
                   jax.tree_util.tree_leaves(final[1].params)):
     np.testing.assert_allclose(a, b, rtol=2e-3, atol=2e-5)
+
+  empty = str(tmp_path / 'empty')
+  finished = _finish(_joined_processes(blender_scene, [joined, empty]), timeout=300)
+  for code, err in finished:
+    assert code == 2, err[-3000:]
+    assert err.startswith('error: Config.checkpoint_dir: ') and (
+        'the processes see different newest checkpoints (process 0: 40, process 1: none); it '
+        'must be one folder shared by every process') in err, err[-3000:]
+
+
+def test_process_flags_are_checked_before_jax_starts():
+  """--distributed's flags: incomplete or bad sets are errors naming the flags given."""
+  cases = {(False, None, None, 1): '--process_id: needs --distributed',
+           (True, 'h:1', 2, None): '--coordinator_address, --num_processes: needs --process_id too',
+           (True, 'h:1', 0, 0): '--num_processes: must be at least 1, got 0',
+           (True, 'h:1', 2, 2): '--process_id: must be in [0, 2), got 2'}
+  for args, message in cases.items():
+    with pytest.raises(FilteredNerfError) as info:
+      train.join_processes(*args)
+    assert str(info.value).startswith(message), (args, str(info.value))
+  train.join_processes(False, None, None, None)  # A single process: nothing to join.
+  env = {k: v for k, v in os.environ.items() if not k.startswith(('SLURM', 'OMPI', 'TPU'))}
+  process = subprocess.run([sys.executable, os.path.join(REPO, 'train.py'), '--distributed'],
+                           cwd=REPO, env=env, capture_output=True, text=True, timeout=120)
+  assert process.returncode == 2 and process.stderr.startswith(
+      'error: --distributed: no Slurm, Open MPI or Cloud TPU cluster found'), process.stderr
+  assert process.stderr.rstrip().endswith(
+      'give --coordinator_address, --num_processes, --process_id'), process.stderr
 
 
 def test_a_non_finite_step_is_skipped_and_counted(blender_scene):
@@ -510,6 +559,8 @@ def test_metrics_log_resumes_at_the_step_and_only_the_primary_process_writes(tmp
   reader = train.MetricsLog(str(path), 20, writes=False)
   reader.write({'step': 21})
   assert path.read_text() == before and reader.train_seconds == 20.0
+  log = train.MetricsLog(str(path), 40)  # The cut line ends the log.
+  assert log.train_seconds == 30.0 and path.read_text() == '\n'.join(lines) + '\n'
   log = train.MetricsLog(str(path), 20)
   assert log.train_seconds == 20.0 and path.read_text() == '\n'.join(lines[:2]) + '\n'
   log.write({'step': 21})
@@ -519,7 +570,8 @@ def test_metrics_log_resumes_at_the_step_and_only_the_primary_process_writes(tmp
 def test_rendering_a_model_under_another_config_warns(blender_scene, tmp_path, capsys):
   """render.py, eval.py and the benchmarks load a model through cli.load_trained_model, which
   warns where the run was trained with other bindings than those given now (naming them) and
-  where its config.gin is missing; bookkeeping bindings, render chunks included, say nothing."""
+  where its config.gin is missing; bookkeeping and training-only bindings say nothing. A changed
+  architecture fails at the restore, with an error naming the differing bindings."""
   run_dir = str(tmp_path / 'run')
   _debug_run_without_training(blender_scene, run_dir)
   bindings = [f"Config.data_dir = '{blender_scene}'", f"Config.checkpoint_dir = '{run_dir}'"]
@@ -529,20 +581,26 @@ def test_rendering_a_model_under_another_config_warns(blender_scene, tmp_path, c
     step = cli.load_trained_model(config, cli.load_split(config, 'train'))[2]
     return step, capsys.readouterr().err
 
-  assert load('Config.render_chunk_size = 32', 'Config.print_every = 3') == (40, '')
-  step, err = load('LensFilter.sharp_fraction = 0.25', 'Config.max_steps = 60')
+  assert load('Config.render_chunk_size = 32', 'Config.print_every = 3', 'Config.seed = 3',
+              'Config.max_steps = 60', 'LensFilter.sharp_fraction = 0.25') == (40, '')
+  step, err = load('Model.num_nerf_samples = 6', 'Config.max_steps = 60')
   assert step == 40
-  assert err.startswith(f'warning: {run_dir}/config.gin: checkpoint 40 was trained with another '
-                        'config; using the one given now (- trained, + now):\n  '), err
-  assert '- Config.max_steps = 40\n  + Config.max_steps = 60\n' in err, err
-  assert '+ LensFilter.sharp_fraction = 0.25' in err, err
+  assert err == (f'warning: {run_dir}/config.gin: checkpoint 40 was trained with another '
+                 'config; using the one given now (- trained, + now):\n'
+                 '  - Model.num_nerf_samples = 4\n  + Model.num_nerf_samples = 6\n'), err
+  with pytest.raises(FilteredNerfError) as info:
+    load('NerfMLP.net_width = 48')
+  message = str(info.value)
+  assert message.startswith(f'{run_dir}/40: checkpoint does not fit the model of the config '
+                            'given now (orbax cannot restore it: '), message
+  assert message.endswith('(- trained, + now):\n  - NerfMLP.net_width = 32\n'
+                          '  + NerfMLP.net_width = 48\nUse the config it was trained with '
+                          '(its config.gin)'), message
+  assert 'delete' not in message, message
   os.remove(os.path.join(run_dir, 'config.gin'))
   assert load()[1] == (f'warning: {run_dir}/config.gin is missing: cannot check the config '
                        'checkpoint 40 was trained with\n')
 
-
-# orbax leaves the reads of a failed restore running, and they raise when garbage-collected.
-@pytest.mark.filterwarnings('ignore::pytest.PytestUnraisableExceptionWarning')
 def test_a_damaged_checkpoint_is_reported_in_one_line_naming_its_folder(blender_scene, tmp_path):
   run_dir = str(tmp_path / 'run')
   like = _debug_run_without_training(blender_scene, run_dir)
