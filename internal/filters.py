@@ -83,12 +83,17 @@ class LensFilter(_SceneBoundFilter):
     aperture_range: (A_min, A_max) of the training prior, dataset units: A is log-uniform in it.
     sharp_fraction: fraction of training rays with A = 0 (the identity filter), so the sharp
       render stays as good as a plain model's.
+    min_angle: the angular aperture (radians) below which the log-aperture feature stays near
+      its pinhole value -1 (`ipe_filters.encode_lens`): the prior's smallest apertures encode
+      at -1 + 2 log(1 + alpha/min_angle) / log(1 + max/min), so a min_angle far below the
+      prior's smallest alpha puts a jump between A = 0 and every trained A > 0.
     near, far (from the base class): the focus prior (F uniform in disparity 1/F over
       [near, far], where blur changes evenly) and the encoding use them.
   """
   aperture_shape: str = 'gaussian'
   aperture_range: tuple[float, float] = (0.01, 0.4)
   sharp_fraction: float = 0.5
+  min_angle: float = ipe_filters.LENS_MIN_ANGLE
   field = 'lens'
   num_features = 2
   perturb_order = 1  # After motion: the lens point lies in the moved camera's lens plane.
@@ -101,6 +106,9 @@ class LensFilter(_SceneBoundFilter):
       raise errors.FilteredNerfError(f'LensFilter.aperture_range: need 0 < A_min < A_max, got '
                        f'{self.aperture_range}')
     _check_fraction('LensFilter.sharp_fraction', self.sharp_fraction)
+    if not 0 < self.min_angle < ipe_filters.LENS_MAX_ANGLE:
+      raise errors.FilteredNerfError(f'LensFilter.min_angle: need 0 < min_angle < '
+                                     f'{ipe_filters.LENS_MAX_ANGLE}, got {self.min_angle}')
 
   def sample_params(self, rng: jax.Array, rays: Rays) -> Rays:
     key_focus, key_aperture, key_sharp = jax.random.split(rng, 3)
@@ -135,7 +143,7 @@ class LensFilter(_SceneBoundFilter):
 
   def features(self, rays: Rays) -> jax.Array:
     return ipe_filters.encode_lens(rays.lens[..., :1], rays.lens[..., 1:], self.near, self.far,
-                                   self.aperture_shape)
+                                   self.aperture_shape, min_angle=self.min_angle)
 
   def identity_features(self) -> np.ndarray:
     return np.float32([0.0, -1.0])  # A pinhole has no focus (ipe_filters.encode_lens).

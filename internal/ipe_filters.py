@@ -196,9 +196,13 @@ def rays_through_lens(
   return new_origins, new_directions, new_directions / norm
 
 
+# encode_lens's default angular aperture range (radians), mapped to [-1, 1].
+LENS_MIN_ANGLE, LENS_MAX_ANGLE = 1e-4, 0.1
+
+
 def encode_lens(
     focus: jax.Array, aperture: jax.Array, near: float, far: float, shape: str = 'gaussian',
-    min_angle: float = 1e-4, max_angle: float = 0.1) -> jax.Array:
+    min_angle: float = LENS_MIN_ANGLE, max_angle: float = LENS_MAX_ANGLE) -> jax.Array:
   """MLP conditioning features for (F, A), each of roughly unit range inside the scene.
 
   Feature 0, normalised inverse focus depth. Defocus at depth t is proportional to

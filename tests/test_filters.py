@@ -184,10 +184,31 @@ def test_bad_lens_config_is_a_user_error():
     filters.LensFilter(aperture_range=(0.5, 0.1))
   with pytest.raises(errors.FilteredNerfError, match=r'LensFilter.sharp_fraction.*1\.5'):
     filters.LensFilter(sharp_fraction=1.5)
+  with pytest.raises(errors.FilteredNerfError, match=r'LensFilter.min_angle.*0\.5'):
+    filters.LensFilter(min_angle=0.5)
   with pytest.raises(errors.FilteredNerfError, match='MotionFilter.sharp_fraction'):
     filters.MotionFilter(sharp_fraction=-0.1)
   with pytest.raises(errors.FilteredNerfError, match=r'MotionFilter.magnitude_range.*0\.5'):
     filters.MotionFilter(magnitude_range=0.5)
+
+
+def test_lens_min_angle_sets_where_the_aperture_feature_leaves_its_pinhole_value():
+  """LensFilter.min_angle is encode_lens's: at the default, an aperture with angular rms alpha
+  = 13 min_angle already encodes -0.23, 38% of the way from a pinhole's -1 to max_angle's +1;
+  with min_angle 0.01 (alpha = 0.13 min_angle) it stays near -1 (-0.90), and A = 0 still
+  encodes (0, -1)."""
+  near, far = 2.0, 6.0
+  aperture = 0.004  # A Gaussian aperture's rms: alpha = A (1/near - 1/far) = 0.00133 rad.
+  rays = camera_utils.Rays(origins=None, directions=None, viewdirs=None, radii=None,
+                           near=None, far=None, lens=jnp.float32([[3.0, aperture], [3.0, 0.0]]))
+  default = filters.LensFilter().with_scene(near, far, 1.0).features(rays)
+  wide = filters.LensFilter(min_angle=0.01).with_scene(near, far, 1.0).features(rays)
+  np.testing.assert_allclose(default, ipe_filters.encode_lens(
+      rays.lens[:, :1], rays.lens[:, 1:], near, far, 'gaussian', min_angle=1e-4), atol=1e-6)
+  np.testing.assert_allclose(wide, ipe_filters.encode_lens(
+      rays.lens[:, :1], rays.lens[:, 1:], near, far, 'gaussian', min_angle=0.01), atol=1e-6)
+  assert float(default[0, 1]) > -0.3 and -0.95 < float(wide[0, 1]) < -0.85
+  np.testing.assert_allclose(wide[1], [0.0, -1.0], atol=1e-6)
 
 
 @pytest.fixture
