@@ -312,6 +312,11 @@ class Model(nn.Module):
       each adds its covariance to every sample and its features to every MLP's input, and reads
       its parameters from the rays; rays without them (None) are at its identity, decided when
       tracing, and cost only its conditioning features.
+    filter_conditioning: whether the filters' parameter features (`Filter.features`: lens
+      focus and aperture, motion twist) are MLP inputs. Off, a filter reaches the model only
+      through its covariances (and `blurred_view_density`'s blur scale): no conditioning
+      inputs, parameters or FLOPs. (Measured 2026-12-21: a lens model trained with them and
+      rendered without them, covariance alone, scored above its own one evaluation; README.)
     blurred_view_density: with filters, the density of a blurred sample may depend on the view
       direction: each MLP's density trunk also takes b and b * viewdir, b the sample's blur
       scale (`blur_scale`, 0 for a sharp sample, so sharp density stays view-independent). A
@@ -338,6 +343,7 @@ class Model(nn.Module):
   single_jitter: bool = True
   background: tuple[float, float, float] = (1.0, 1.0, 1.0)
   filters: tuple = ()
+  filter_conditioning: bool = True
   blurred_view_density: bool = False
   nerf_opacity: str = 'density'
   grid_box: tuple | None = None
@@ -422,7 +428,9 @@ class Model(nn.Module):
     per_sample = lambda x: jnp.broadcast_to(
         x[:, None, :], (num_rays, num_samples, x.shape[-1])).reshape(num_rays * num_samples, -1)
     conditioning = None
-    if blurring:
+    if not self.filter_conditioning:
+      pass
+    elif blurring:
       conditioning = jnp.concatenate(
           [jnp.broadcast_to(f.identity_features(), (num_rays, f.num_features)) if at_identity(f)
            else f.features(rays) for f in self.filters], -1)

@@ -83,6 +83,23 @@ def test_model_without_filters_has_no_conditioning_inputs(lens):
     assert p_lens[mlp]['Dense_0']['kernel'].shape == p_plain[mlp]['Dense_0']['kernel'].shape
 
 
+def test_a_model_without_filter_conditioning_blurs_through_covariances_alone(lens):
+  """Model.filter_conditioning = False: the plain model's parameters exactly, and an aperture
+  still changes the render (its covariance); A = 0 renders as the plain model."""
+  rays = _rays(4)
+  plain = models.Model(num_prop_samples=8, num_nerf_samples=4)
+  unconditioned = plain.clone(filters=(lens,), filter_conditioning=False)
+  params = plain.init(jax.random.PRNGKey(0), None, rays, 1.0)
+  shapes = lambda tree: jax.tree_util.tree_map(lambda x: x.shape, tree)
+  assert shapes(unconditioned.init(jax.random.PRNGKey(0), None, lens.identity_params(rays),
+                                   1.0)) == shapes(params)
+  rgb = lambda model, r: model.apply(params, None, r, 1.0)[-1]['rgb']
+  sharp = lens.identity_params(rays)
+  blurred = sharp.replace(lens=sharp.lens.at[:, 1].set(0.3))
+  np.testing.assert_allclose(rgb(unconditioned, sharp), rgb(plain, rays), atol=1e-6)
+  assert float(jnp.abs(rgb(unconditioned, blurred) - rgb(plain, rays)).max()) > 1e-3
+
+
 def test_aperture_changes_the_render_and_zero_aperture_equals_the_monte_carlo_sharp_render(lens):
   rays = _rays(32)
   model = models.Model(num_prop_samples=8, num_nerf_samples=4, filters=(lens,))
