@@ -18,6 +18,7 @@ from typing import Sequence
 import jax
 import orbax.checkpoint as ocp
 
+from internal import configs
 from internal import errors
 
 FILE_LIST = 'filtered_nerf_files.json'
@@ -61,10 +62,10 @@ def restore_latest(manager: ocp.CheckpointManager, like,
     except Exception as e:  # orbax raises many types for unreadable files; name the folder.
       damage = f'orbax cannot restore it: {_telling_message(e, path)}'
       if config_differences:
-        listing = '\n  '.join(config_differences)
         raise errors.FilteredNerfError(
             f'{path}: checkpoint does not fit the model of the config given now ({damage}); '
-            f'its run was trained with another config (- trained, + now):\n  {listing}\n'
+            f'its run was trained with another config (- trained, + now):'
+            f'{configs.listing(config_differences)}\n'
             'Use the config it was trained with (its config.gin)') from e
   raise errors.FilteredNerfError(f'{path}: checkpoint is damaged or incomplete ({damage}); '
                                  'delete that folder to use the one before it')

@@ -96,9 +96,8 @@ def _warn_of_config_differences(path: str, saved: str | None, differences: list[
     print(f'warning: {path} is missing: cannot check the config checkpoint {step} was trained '
           'with', file=sys.stderr)
   elif differences:
-    listing = '\n  '.join(differences)
     print(f'warning: {path}: checkpoint {step} was trained with another config; using the one '
-          f'given now (- trained, + now):\n  {listing}', file=sys.stderr)
+          f'given now (- trained, + now):{configs.listing(differences)}', file=sys.stderr)
 
 
 def write_text_atomic(path: str, text: str) -> None:

@@ -159,6 +159,11 @@ def config_differences(before: str, after: str, ignore: Sequence[str] = RUN_BOOK
   return [line.rstrip() for line in diff if line[:2] in ('- ', '+ ')]
 
 
+def listing(differences: Sequence[str]) -> str:
+  """config_differences as the indented lines every message that names them shows."""
+  return ''.join('\n  ' + line for line in differences)
+
+
 def saved_config_differences(checkpoint_dir: str, config_text: str,
                              ignore: Sequence[str] = RUN_BOOKKEEPING
                              ) -> tuple[str, str | None, list[str]]:

@@ -428,7 +428,7 @@ class Model(nn.Module):
     per_sample = lambda x: jnp.broadcast_to(
         x[:, None, :], (num_rays, num_samples, x.shape[-1])).reshape(num_rays * num_samples, -1)
     conditioning = None
-    if not self.filter_conditioning:
+    if not self.filter_conditioning:  # Filters act through their covariances alone.
       pass
     elif blurring:
       conditioning = jnp.concatenate(

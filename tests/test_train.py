@@ -567,6 +567,7 @@ def test_metrics_log_resumes_at_the_step_and_only_the_primary_process_writes(tmp
   assert [json.loads(l)['step'] for l in path.read_text().splitlines()] == [10, 20, 21]
 
 
+@pytest.mark.filterwarnings('ignore::pytest.PytestUnraisableExceptionWarning')  # As below.
 def test_rendering_a_model_under_another_config_warns(blender_scene, tmp_path, capsys):
   """render.py, eval.py and the benchmarks load a model through cli.load_trained_model, which
   warns where the run was trained with other bindings than those given now (naming them) and
@@ -601,6 +602,8 @@ def test_rendering_a_model_under_another_config_warns(blender_scene, tmp_path, c
   assert load()[1] == (f'warning: {run_dir}/config.gin is missing: cannot check the config '
                        'checkpoint 40 was trained with\n')
 
+# orbax leaves the reads of a failed restore running, and they raise when garbage-collected.
+@pytest.mark.filterwarnings('ignore::pytest.PytestUnraisableExceptionWarning')
 def test_a_damaged_checkpoint_is_reported_in_one_line_naming_its_folder(blender_scene, tmp_path):
   run_dir = str(tmp_path / 'run')
   like = _debug_run_without_training(blender_scene, run_dir)
