@@ -4,8 +4,10 @@ Model hyper-parameters are bound where they live (`Model.*`, `NerfMLP.*`, `PropM
 holds what the training and rendering loops need. Unknown or misspelled bindings are errors.
 """
 
+import ast
 import dataclasses
 import difflib
+import inspect
 import os
 from typing import Sequence
 
@@ -136,9 +138,9 @@ SAVED_CONFIG_NAME = 'config.gin'
 
 def learning_bindings(config_text: str, ignore: Sequence[str] = RUN_BOOKKEEPING) -> list[str]:
   """The bindings of a gin config string (gin.config_str()) that decide what a run learns, one
-  line each, in order: comments, blank lines and the `ignore` bindings (default RUN_BOOKKEEPING)
-  dropped, and a value that gin wrapped onto indented continuation lines joined back onto its
-  binding's line."""
+  line each, in order: comments, blank lines, the `ignore` bindings (default RUN_BOOKKEEPING)
+  and bindings that restate their parameter's default (`restates_default`) dropped, and a value
+  that gin wrapped onto indented continuation lines joined back onto its binding's line."""
   bindings = []
   for line in config_text.splitlines():
     if not line.strip() or line.startswith('#'):
@@ -147,7 +149,22 @@ def learning_bindings(config_text: str, ignore: Sequence[str] = RUN_BOOKKEEPING)
       bindings[-1] = bindings[-1].removesuffix('\\').rstrip() + ' ' + line.strip()
     else:
       bindings.append(line.rstrip())
-  return [b for b in bindings if b.split('=')[0].strip() not in ignore]
+  return [b for b in bindings
+          if b.split('=')[0].strip() not in ignore and not restates_default(b)]
+
+
+def restates_default(binding: str) -> bool:
+  """Whether a binding line 'Name.param = value' binds its parameter to the default it has in
+  the code now, so that binding it or not makes the same run. Only literal values (numbers,
+  strings, tuples, ...) of unscoped parameters of registered configurables count; anything else
+  (a reference such as @LensFilter(), an unknown name) is taken as a real binding."""
+  name, _, value = binding.partition('=')
+  selector, _, parameter = name.strip().rpartition('.')
+  try:
+    default = inspect.signature(gin.get_configurable(selector)).parameters[parameter].default
+    return default is not inspect.Parameter.empty and ast.literal_eval(value.strip()) == default
+  except (ValueError, KeyError, TypeError, SyntaxError):  # Not a literal default we can compare.
+    return False
 
 
 def config_differences(before: str, after: str, ignore: Sequence[str] = RUN_BOOKKEEPING

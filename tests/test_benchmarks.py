@@ -168,16 +168,24 @@ def test_equal_time_reads_the_baseline_at_the_step_of_equal_time():
 
 
 def test_equal_time_compares_configs_by_content_not_by_name():
-  """A config reached another way (a binding restating the file's value) is the same config;
-  where a run writes is not part of it; a changed value is, and both lines are named."""
+  """A config reached another way (a binding restating the file's value or a parameter's
+  default) is the same config; where a run writes is not part of it; a changed value is, and
+  both lines are named."""
   plain = equal_time.timed_config(['configs/dof_grid.gin'], [])
   restated = equal_time.timed_config(['configs/dof_grid.gin'],
                                      ['Model.num_nerf_samples = 24',
+                                      'Model.filter_conditioning = True', 'Config.seed = 0',
                                       f"Config.checkpoint_dir = '{'/long' * 20}'"])
   other = equal_time.timed_config(['configs/dof_grid.gin'], ['Model.num_nerf_samples = 16'])
   assert configs.config_differences(plain, restated) == []
   assert configs.config_differences(plain, other) == ['- Model.num_nerf_samples = 24',
                                                          '+ Model.num_nerf_samples = 16']
+  assert configs.config_differences(
+      plain, equal_time.timed_config(['configs/dof_grid.gin'], ['Config.seed = 1'])
+  ) == ['+ Config.seed = 1']
+  assert configs.config_differences(plain, equal_time.timed_config(
+      ['configs/dof_grid.gin'], ['Model.filter_conditioning = False'])
+  ) == ['+ Model.filter_conditioning = False']
   assert configs.config_differences(plain, equal_time.timed_config(['configs/cpu.gin'], []))
   # gin wraps a long value onto a continuation line; it still belongs to its binding.
   long_path = equal_time.timed_config(['configs/dof_grid.gin'],
