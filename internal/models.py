@@ -315,8 +315,8 @@ class Model(nn.Module):
     filter_conditioning: whether the filters' parameter features (`Filter.features`: lens
       focus and aperture, motion twist) are MLP inputs. Off, a filter reaches the model only
       through its covariances (and `blurred_view_density`'s blur scale): no conditioning
-      inputs, parameters or FLOPs. (Measured 2026-12-21: a lens model trained with them and
-      rendered without them, covariance alone, scored above its own one evaluation; README.)
+      inputs, parameters or FLOPs. Off in configs/dof_disk_grid.gin, where it measured better
+      (above Monte Carlo 16 on every disk setting in two runs); on in the motion configs.
     blurred_view_density: with filters, the density of a blurred sample may depend on the view
       direction: each MLP's density trunk also takes b and b * viewdir, b the sample's blur
       scale (`blur_scale`, 0 for a sharp sample, so sharp density stays view-independent). A
