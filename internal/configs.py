@@ -156,13 +156,17 @@ def learning_bindings(config_text: str, ignore: Sequence[str] = RUN_BOOKKEEPING)
 def restates_default(binding: str) -> bool:
   """Whether a binding line 'Name.param = value' binds its parameter to the default it has in
   the code now, so that binding it or not makes the same run. Only literal values (numbers,
-  strings, tuples, ...) of unscoped parameters of registered configurables count; anything else
-  (a reference such as @LensFilter(), an unknown name) is taken as a real binding."""
+  strings, tuples, ...) of unscoped parameters of registered configurables count, and only of the
+  default's own type (32.0 or True do not restate 32 or 1); anything else (a reference such as
+  @LensFilter(), an unknown name) is taken as a real binding. The defaults are the code's now: a
+  default changed since a run saved its config.gin (which holds explicit bindings only) would
+  hide that run's difference (none has changed so far)."""
   name, _, value = binding.partition('=')
   selector, _, parameter = name.strip().rpartition('.')
   try:
     default = inspect.signature(gin.get_configurable(selector)).parameters[parameter].default
-    return default is not inspect.Parameter.empty and ast.literal_eval(value.strip()) == default
+    return (default is not inspect.Parameter.empty
+            and repr(ast.literal_eval(value.strip())) == repr(default))
   except (ValueError, KeyError, TypeError, SyntaxError):  # Not a literal default we can compare.
     return False
 

@@ -316,7 +316,8 @@ class Model(nn.Module):
       focus and aperture, motion twist) are MLP inputs. Off, a filter reaches the model only
       through its covariances (and `blurred_view_density`'s blur scale): no conditioning
       inputs, parameters or FLOPs. Off in configs/dof_disk_grid.gin, where it measured better
-      (above Monte Carlo 16 on every disk setting in two runs); on in the motion configs.
+      (above Monte Carlo 16 on every disk setting in two runs); on (the default) in every other
+      filter config.
     blurred_view_density: with filters, the density of a blurred sample may depend on the view
       direction: each MLP's density trunk also takes b and b * viewdir, b the sample's blur
       scale (`blur_scale`, 0 for a sharp sample, so sharp density stays view-independent). A

@@ -186,6 +186,10 @@ def test_equal_time_compares_configs_by_content_not_by_name():
   assert configs.config_differences(plain, equal_time.timed_config(
       ['configs/dof_grid.gin'], ['Model.filter_conditioning = False'])
   ) == ['+ Model.filter_conditioning = False']
+  # A restatement must have the default's type (gin would pass the int 1, not True).
+  assert configs.restates_default('Model.filter_conditioning = True')
+  assert not configs.restates_default('Model.filter_conditioning = 1')
+  assert not configs.restates_default('Model.filters = (@LensFilter(),)')
   assert configs.config_differences(plain, equal_time.timed_config(['configs/cpu.gin'], []))
   # gin wraps a long value onto a continuation line; it still belongs to its binding.
   long_path = equal_time.timed_config(['configs/dof_grid.gin'],
