@@ -3,10 +3,9 @@
 Resumes from the newest checkpoint in Config.checkpoint_dir, if the run there was trained with
 the same config (its config.gin, compared binding by binding, where it writes, how often it
 reports and its render chunk size aside); a different config is an error that names the
-differing bindings, unless
---allow_config_change (the old config is then kept as config_until_step_<N>.gin). Appends one
-JSON line per `print_every` steps to checkpoint_dir/metrics.jsonl (and test-set metrics every
-`eval_every`).
+differing bindings, unless --allow_config_change (the old config is then kept as
+config_until_step_<N>.gin). Appends one JSON line per `print_every` steps to
+checkpoint_dir/metrics.jsonl (and test-set metrics every `eval_every`).
 
 On several hosts (or several processes of one), start the same command in every process with
 --distributed: JAX's own runtime (jax.distributed.initialize) joins them, detecting Slurm, Open
@@ -198,8 +197,9 @@ def check_resumed_config(checkpoint_dir: str, step: int, config_text: str,
   if not allow_change:
     raise errors.FilteredNerfError(
         f'{saved_path}: the run there (checkpoint {step}) was trained with another config '
-        f'(- that run, + this one):{configs.listing(differences)}\nTrain into another directory (--gin_bindings='
-        '"Config.checkpoint_dir = \'...\'"), or pass --allow_config_change to resume it anyway')
+        f'(- that run, + this one):{configs.listing(differences)}\n'
+        'Train into another directory (--gin_bindings="Config.checkpoint_dir = \'...\'"), '
+        'or pass --allow_config_change to resume it anyway')
   print(f'warning: resuming checkpoint {step} with a changed config (- before, + now):'
         f'{configs.listing(differences)}', file=sys.stderr)
   if keep_old_config:

@@ -428,15 +428,15 @@ class Model(nn.Module):
     num_rays, num_samples = means.shape[:2]
     per_sample = lambda x: jnp.broadcast_to(
         x[:, None, :], (num_rays, num_samples, x.shape[-1])).reshape(num_rays * num_samples, -1)
+    # Without filter conditioning the filters act through their covariances alone.
+    conditioned = self.filters if self.filter_conditioning else ()
     conditioning = None
-    if not self.filter_conditioning:  # Filters act through their covariances alone.
-      pass
-    elif blurring:
+    if conditioned and blurring:
       conditioning = jnp.concatenate(
           [jnp.broadcast_to(f.identity_features(), (num_rays, f.num_features)) if at_identity(f)
-           else f.features(rays) for f in self.filters], -1)
-    elif self.filters:  # The same for every ray: one row, which adds to samples like a bias.
-      conditioning = np.concatenate([f.identity_features() for f in self.filters])[None]
+           else f.features(rays) for f in conditioned], -1)
+    elif conditioned:  # The same for every ray: one row, which adds to samples like a bias.
+      conditioning = np.concatenate([f.identity_features() for f in conditioned])[None]
     density, rgb = mlp(means.reshape(-1, 3), covs.reshape(-1, 3, 3), per_sample(rays.viewdirs),
                        conditioning, sample_features)
     density = density.reshape(num_rays, num_samples)
