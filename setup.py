@@ -1,4 +1,4 @@
-"""filtered-nerf: depth of field and motion blur from a neural radiance field in one evaluation per pixel."""
+"""filtered-nerf: depth of field and motion blur from a NeRF in one evaluation per pixel."""
 
 import setuptools
 

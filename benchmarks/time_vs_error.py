@@ -184,7 +184,8 @@ def benchmark_filter(name: str, args: argparse.Namespace) -> dict:
     l2_fn = train_utils.make_render_fn(l2_model, l2_params)
   kernel = next(f for f in model.filters if isinstance(f, spec['kernel']))
   settings = [s for s in datasets.ground_truth_settings(config.data_dir)
-              if s['kind'] == spec['kind'] and (not args.quick or s['name'] in spec['quick_settings'])]
+              if s['kind'] == spec['kind']
+              and (not args.quick or s['name'] in spec['quick_settings'])]
   if not settings:
     raise SystemExit(f'{config.data_dir}: no ground truth of kind {spec["kind"]!r}')
   chunk = config.render_chunk_size

@@ -85,7 +85,8 @@ def main() -> None:
 
   lines = [f'# {args.name}: test PSNR against training time', '',
            f'Machine: {result["machine"]}; {result["mean_steps_per_second"]:.1f} steps/s, '
-           f'{result["mean_rays_per_second"]:.0f} rays/s; skipped steps: {result["skipped_steps"]}.',
+           f'{result["mean_rays_per_second"]:.0f} rays/s; '
+           f'skipped steps: {result["skipped_steps"]}.',
            '', '| step | minutes | test PSNR (dB) | test SSIM |', '|---:|---:|---:|---:|']
   lines += [f'| {p["step"]} | {p["train_seconds"] / 60:.2f} | {p["test_psnr"]:.2f} | '
             f'{p["test_ssim"]:.4f} |' for p in result['curve']]

@@ -12,8 +12,8 @@ Its parameters travel with the rays, in the `Rays` field it owns (`field`), in s
 model, the training step and the renderer loop over `Model.filters` and never name a filter; a
 model without filters traces none of this.
 
-Filters are configured with gin where they live (`LensFilter.*`, `MotionFilter.*`) and bound to a scene's depth
-range and scale with `with_scene` before use.
+Filters are configured with gin where they live (`LensFilter.*`, `MotionFilter.*`) and bound to a
+scene's depth range and scale with `with_scene` before use.
 """
 
 import dataclasses
@@ -100,11 +100,12 @@ class LensFilter(_SceneBoundFilter):
 
   def __post_init__(self):
     if self.aperture_shape not in ipe_filters.APERTURE_SHAPES:
-      raise errors.FilteredNerfError(f'LensFilter.aperture_shape: {self.aperture_shape!r} is not one of '
-                       f'{ipe_filters.APERTURE_SHAPES}')
+      raise errors.FilteredNerfError(
+          f'LensFilter.aperture_shape: {self.aperture_shape!r} is not one of '
+          f'{ipe_filters.APERTURE_SHAPES}')
     if not 0 < self.aperture_range[0] < self.aperture_range[1]:
-      raise errors.FilteredNerfError(f'LensFilter.aperture_range: need 0 < A_min < A_max, got '
-                       f'{self.aperture_range}')
+      raise errors.FilteredNerfError(
+          f'LensFilter.aperture_range: need 0 < A_min < A_max, got {self.aperture_range}')
     _check_fraction('LensFilter.sharp_fraction', self.sharp_fraction)
     if not 0 < self.min_angle < ipe_filters.LENS_MAX_ANGLE:
       raise errors.FilteredNerfError(f'LensFilter.min_angle: need 0 < min_angle < '

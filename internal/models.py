@@ -485,7 +485,8 @@ def render_image(
     chunk = jax.tree_util.tree_map(lambda x: x[start:start + chunk_size], flat)
     pad = chunk_size - chunk.origins.shape[0]
     if pad:
-      chunk = jax.tree_util.tree_map(lambda x: np.pad(x, [(0, pad)] + [(0, 0)] * (x.ndim - 1), mode='edge'), chunk)
+      chunk = jax.tree_util.tree_map(
+          lambda x: np.pad(x, [(0, pad)] + [(0, 0)] * (x.ndim - 1), mode='edge'), chunk)
     out = render_fn(chunk)
     chunks.append(jax.tree_util.tree_map(lambda x: np.asarray(x)[:chunk_size - pad], out))
   joined = jax.tree_util.tree_map(lambda *xs: np.concatenate(xs, axis=0), *chunks)

@@ -46,7 +46,8 @@ def learning_rate_schedule(config: configs.Config) -> Callable[[jax.Array], jax.
   """Linear warm-up from 0 over lr_warmup_steps, times log-linear decay lr_init -> lr_final."""
   def schedule(step):
     progress = jnp.clip(step / config.max_steps, 0, 1)
-    decayed = jnp.exp(jnp.log(config.lr_init) * (1 - progress) + jnp.log(config.lr_final) * progress)
+    decayed = jnp.exp(
+        jnp.log(config.lr_init) * (1 - progress) + jnp.log(config.lr_final) * progress)
     warmup = jnp.clip(step / max(1, config.lr_warmup_steps), 0, 1)
     return decayed * warmup
   return schedule

@@ -383,7 +383,8 @@ def test_aperture_parts_render_the_weighted_parts_and_need_a_gaussian_lens(lens)
   # K = 4: the Gauss-Hermite-weighted mean of one-evaluation renders of the parts' rays.
   parts = filters.aperture_parts(4)
   by_hand = sum(w * np.asarray(one_eval_fn(filters.aperture_part(
-      rays, jnp.asarray(n), parts.centre_share))['rgb']) for n, w in zip(parts.nodes, parts.weights))
+      rays, jnp.asarray(n), parts.centre_share))['rgb'])
+      for n, w in zip(parts.nodes, parts.weights))
   four_fn = train_utils.make_aperture_parts_render_fn(model, params, 4)
   four = np.asarray(four_fn(rays)['rgb'])
   np.testing.assert_allclose(four, by_hand, atol=1e-6)

@@ -34,7 +34,8 @@ REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 def _args(scene_dir, run_dir, *bindings):
   return ['--gin_configs=configs/debug.gin',
           f"--gin_bindings=Config.data_dir = '{scene_dir}'",
-          f"--gin_bindings=Config.checkpoint_dir = '{run_dir}'", *[f'--gin_bindings={b}' for b in bindings]]
+          f"--gin_bindings=Config.checkpoint_dir = '{run_dir}'",
+          *[f'--gin_bindings={b}' for b in bindings]]
 
 
 def _metrics(run_dir):
@@ -80,7 +81,8 @@ def test_checkpoint_round_trip_is_bit_exact(blender_scene, tmp_path):
 
 
 @pytest.mark.slow
-def test_resuming_after_an_interruption_continues_the_same_run(blender_scene, tmp_path, monkeypatch):
+def test_resuming_after_an_interruption_continues_the_same_run(blender_scene, tmp_path,
+                                                               monkeypatch):
   straight = str(tmp_path / 'straight')
   train.main(_args(blender_scene, straight))
 
@@ -310,7 +312,8 @@ def test_eval_and_render_commands_write_their_outputs(blender_scene, tmp_path):
   assert len(result['views']) == 3 and np.isfinite(result['mean']['psnr'])
   render_command.main(args + ['--split', 'test', '--out', str(tmp_path / 'test')])
   assert sorted(os.listdir(tmp_path / 'test')) == ['000.png', '001.png', '002.png', 'timing.json']
-  render_command.main(args + ['--path', 'orbit', '--n_frames', '4', '--out', str(tmp_path / 'orbit')])
+  render_command.main(
+      args + ['--path', 'orbit', '--n_frames', '4', '--out', str(tmp_path / 'orbit')])
   files = sorted(os.listdir(tmp_path / 'orbit'))
   assert files == ['000.png', '001.png', '002.png', '003.png', 'timing.json', 'video.mp4']
   timing = json.loads((tmp_path / 'orbit' / 'timing.json').read_text())
