@@ -160,7 +160,7 @@ def restates_default(binding: str) -> bool:
   default's own type (32.0 or True do not restate 32 or 1); anything else (a reference such as
   @LensFilter(), an unknown name) is taken as a real binding. The defaults are the code's now: a
   default changed since a run saved its config.gin (which holds explicit bindings only) would
-  hide that run's difference (none has changed so far)."""
+  hide that run's difference."""
   name, _, value = binding.partition('=')
   selector, _, parameter = name.strip().rpartition('.')
   try:
