@@ -59,6 +59,9 @@ def main(argv: list[str]) -> None:
   config = configs.load_config(args.gin_configs, args.gin_bindings)
   if config.checkpoint_dir is None:
     raise cli.flag_error('Config.checkpoint_dir', 'not set')
+  if config.checkpoint_step is not None:  # Resuming from an older one would discard the newer.
+    raise cli.flag_error('Config.checkpoint_step', 'is for render.py, eval.py and the '
+                         'benchmarks; train.py resumes from the newest checkpoint')
   train_split = cli.load_split(config, 'train')
   test_split = cli.load_split(config, 'test') if config.eval_every else None
   config_text = gin.config_str()
@@ -78,7 +81,7 @@ def main(argv: list[str]) -> None:
   if primary:
     report_priors(model, train_split)
   state = train_utils.create_train_state(model, config, mesh)
-  restored = checkpoints.restore_latest(manager, state, resume_differences)
+  restored = checkpoints.restore(manager, state, resume_differences)
   if restored is not None:
     state = restored
   start_step = int(state.step)

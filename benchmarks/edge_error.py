@@ -69,10 +69,8 @@ def main() -> None:
   rows, panels, stacks = [], [], []
   for setting in settings:
     blur_px = blur_quality.blur_px(setting)
-    radius = int(np.ceil(blur_px / 2)) + 1
-    masks = np.stack([evaluation.depth_edge_mask(s['depth'], s['acc'], radius,
-                                                 args.relative_jump, 2 * split.far)
-                      for s in sharp])
+    radius = footprint_radius_px(blur_px)
+    masks = edge_masks(sharp, radius, args.relative_jump, split.far)
     gt = np.stack(datasets.load_ground_truth(config.data_dir, setting, num_views,
                                              config.background))
     views = [blur_quality.with_setting(v, setting, split) for v in base_views]
@@ -93,6 +91,19 @@ def main() -> None:
              'settings': rows, 'per_view': per_view}
   benchmark_io.write_results(args.name, summary, write_table,
                              lambda path, summary: write_figure(path, summary, panels))
+
+
+def footprint_radius_px(blur_px: float) -> int:
+  """Radius (pixels) of the disk a blur of `blur_px` across covers, with a pixel to spare."""
+  return int(np.ceil(blur_px / 2)) + 1
+
+
+def edge_masks(sharp_renders: list[dict], radius_px: int, relative_jump: float,
+               far: float) -> np.ndarray:
+  """[V, H, W] pixels whose footprint spans a depth edge of each view's sharp render (its
+  'depth' and 'acc'); background counts as twice the scene's `far` bound."""
+  return np.stack([evaluation.depth_edge_mask(s['depth'], s['acc'], radius_px, relative_jump,
+                                              2 * far) for s in sharp_renders])
 
 
 def region_scores(gt: np.ndarray, ours: np.ndarray, mc: np.ndarray, masks: np.ndarray,

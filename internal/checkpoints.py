@@ -41,18 +41,26 @@ def save(manager: ocp.CheckpointManager, step: int, state) -> None:
     _write_file_list(os.path.join(str(manager.directory), str(step)))
 
 
-def restore_latest(manager: ocp.CheckpointManager, like,
-                   config_differences: Sequence[str] = ()):
-  """The newest checkpoint restored with the structure, dtypes and shardings of `like`, or None.
+def restore(manager: ocp.CheckpointManager, like, config_differences: Sequence[str] = (),
+            step: int | None = None):
+  """Checkpoint `step` (None: the newest) restored with the structure, dtypes and shardings of
+  `like`, or None where the folder holds no checkpoint.
 
-  Raises FilteredNerfError naming the folder if the checkpoint is damaged or cannot be read.
+  Raises FilteredNerfError naming the folder if the checkpoint is damaged or cannot be read, or
+  if the folder has checkpoints but not `step` (naming those it has).
   `config_differences` (configs.config_differences of the run's config.gin and the config that
   built `like`): where they are not empty and orbax cannot restore an intact checkpoint, the
   error names them instead: a changed architecture, not damage, is then the likely cause.
   """
-  step = manager.latest_step()
-  if step is None:
+  saved_steps = sorted(manager.all_steps())
+  if not saved_steps:
     return None
+  if step is None:
+    step = saved_steps[-1]
+  elif step not in saved_steps:
+    raise errors.FilteredNerfError(
+        f'{manager.directory}: no checkpoint {step} (Config.checkpoint_step); it holds '
+        f'{", ".join(map(str, saved_steps))}')
   path = os.path.join(str(manager.directory), str(step))
   damage = _check_file_list(path)
   if damage is None:

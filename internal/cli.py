@@ -65,8 +65,8 @@ def load_split(config: configs.Config, split: str) -> datasets.SceneSplit:
 
 def load_trained_model(config: configs.Config, split: datasets.SceneSplit
                        ) -> tuple[models.Model, dict, int]:
-  """The model (filters bound to the split's scene), its parameters and step, from the newest
-  checkpoint in config.checkpoint_dir."""
+  """The model (filters bound to the split's scene), its parameters and step, from checkpoint
+  config.checkpoint_step (None: the newest) in config.checkpoint_dir."""
   if config.checkpoint_dir is None or not os.path.isdir(config.checkpoint_dir):
     raise flag_error('Config.checkpoint_dir', f'{config.checkpoint_dir!r} is not a folder '
                      '(train first)')
@@ -76,7 +76,7 @@ def load_trained_model(config: configs.Config, split: datasets.SceneSplit
   path, saved, differences = configs.saved_config_differences(
       config.checkpoint_dir, gin.config_str(), configs.RUN_BOOKKEEPING + configs.TRAINING_ONLY)
   manager = checkpoints.open_manager(config.checkpoint_dir, config.max_checkpoints_to_keep)
-  state = checkpoints.restore_latest(manager, template, differences)
+  state = checkpoints.restore(manager, template, differences, config.checkpoint_step)
   manager.close()
   if state is None:
     raise flag_error('Config.checkpoint_dir', f'{config.checkpoint_dir}: no checkpoint found '

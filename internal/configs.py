@@ -63,6 +63,9 @@ class Config:
     checkpoint_every: steps between checkpoints (one is also written at the end).
     eval_every: steps between test-set evaluations during training (0: never).
     max_checkpoints_to_keep: older checkpoints are deleted.
+    checkpoint_step: the checkpoint that render.py, eval.py and the benchmarks load (None: the
+      newest), to look at a run part-way through training; train.py always resumes from the
+      newest and refuses a value.
     render_chunk_size: rays per rendering call; memory does not grow with image size.
   """
   dataset_format: str = 'blender'
@@ -95,6 +98,7 @@ class Config:
   checkpoint_every: int = 5000
   eval_every: int = 0
   max_checkpoints_to_keep: int = 3
+  checkpoint_step: int | None = None
   render_chunk_size: int = 4096
 
 
@@ -117,11 +121,11 @@ def parse_gin(gin_configs: list[str], gin_bindings: list[str]) -> None:
       raise errors.FilteredNerfError(f'{what}: {message}') from e
 
 
-# Bindings that say where a run writes, how often it reports and in what chunks it renders, not
-# what it learns or what a step costs.
+# Bindings that say where a run writes, how often it reports, which of its checkpoints is read
+# and in what chunks it renders, not what it learns or what a step costs.
 RUN_BOOKKEEPING = ('Config.checkpoint_dir', 'Config.eval_every', 'Config.checkpoint_every',
                    'Config.print_every', 'Config.max_checkpoints_to_keep',
-                   'Config.render_chunk_size')
+                   'Config.checkpoint_step', 'Config.render_chunk_size')
 # Bindings that shape training alone: a trained model renders the same under any value of them.
 TRAINING_ONLY = (
     'Config.batch_size', 'Config.view_sampling', 'Config.max_steps', 'Config.lr_init',
@@ -223,6 +227,8 @@ def _validate(config: Config) -> None:
                 'render_chunk_size', 'max_checkpoints_to_keep'):
     if getattr(config, field) <= 0:
       fail(field, f'must be positive, got {getattr(config, field)}')
+  if config.checkpoint_step is not None and not config.checkpoint_step >= 0:
+    fail('checkpoint_step', f'must be a step (>= 0) or None, got {config.checkpoint_step}')
   if not (config.lr_init > 0 and config.lr_final > 0):
     fail('lr_init', 'learning rates must be positive')
   if not config.grid_lr_multiplier > 0:

@@ -17,6 +17,7 @@ import cost_of_features  # noqa: E402
 import edge_error  # noqa: E402
 import empty_space  # noqa: E402
 import equal_time  # noqa: E402
+import gap_to_monte_carlo  # noqa: E402
 import latest_tables  # noqa: E402
 import time_vs_error  # noqa: E402
 from internal import configs  # noqa: E402
@@ -215,6 +216,23 @@ def test_blur_quality_selects_named_settings_and_names_the_unknown():
                                                                       {'name': 's2'}]
   with pytest.raises(SystemExit, match='s7 not among .* in scene: s0, s1, s2'):
     blur_quality.select_settings(settings, 's0,s7', 'scene')
+
+
+def test_gap_to_monte_carlo_scores_the_saved_steps_or_names_the_missing(tmp_path, capsys):
+  import argparse
+  from internal import checkpoints
+  manager = checkpoints.open_manager(str(tmp_path / 'run'), 5)
+  for step in (10, 5):
+    checkpoints.save(manager, step, {'w': np.full(2, step, np.float32)})
+  manager.close()
+  config = types.SimpleNamespace(checkpoint_dir=str(tmp_path / 'run'), max_checkpoints_to_keep=3)
+  parser = argparse.ArgumentParser()
+  assert gap_to_monte_carlo.saved_steps(config, parser, '') == [5, 10]
+  assert gap_to_monte_carlo.saved_steps(config, parser, '10') == [10]
+  with pytest.raises(SystemExit):
+    gap_to_monte_carlo.saved_steps(config, parser, '5,7')
+  assert f'--steps: {tmp_path / "run"} holds no checkpoint [7]; it holds [5, 10]' in (
+      capsys.readouterr().err)
 
 
 def test_latest_tables_replaces_only_the_marked_section(tmp_path):

@@ -49,7 +49,7 @@ def _final_params(scene_dir, run_dir):
   mesh = train_utils.make_mesh()
   model = train_utils.construct_model(config, datasets.load_split(scene_dir, 'train'))
   like = train_utils.create_train_state(model, config, mesh)
-  return checkpoints.restore_latest(checkpoints.open_manager(run_dir, 3), like)
+  return checkpoints.restore(checkpoints.open_manager(run_dir, 3), like)
 
 
 BUNDLED_SCENE = os.path.join(REPO, 'data', 'stilllife')
@@ -74,7 +74,7 @@ def test_checkpoint_round_trip_is_bit_exact(blender_scene, tmp_path):
   manager = checkpoints.open_manager(str(tmp_path / 'ckpt'), 2)
   checkpoints.save(manager, 7, state)
   fresh = train_utils.create_train_state(model, config.__class__(seed=99), mesh)
-  restored = checkpoints.restore_latest(checkpoints.open_manager(str(tmp_path / 'ckpt'), 2), fresh)
+  restored = checkpoints.restore(checkpoints.open_manager(str(tmp_path / 'ckpt'), 2), fresh)
   for a, b in zip(jax.tree_util.tree_leaves(state), jax.tree_util.tree_leaves(restored)):
     np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
   assert int(restored.step) == 7
@@ -610,7 +610,7 @@ def test_rendering_a_model_under_another_config_warns(blender_scene, tmp_path, c
 def test_a_damaged_checkpoint_is_reported_in_one_line_naming_its_folder(blender_scene, tmp_path):
   run_dir = str(tmp_path / 'run')
   like = _debug_run_without_training(blender_scene, run_dir)
-  restore = lambda folder: checkpoints.restore_latest(checkpoints.open_manager(folder, 3), like)
+  restore = lambda folder: checkpoints.restore(checkpoints.open_manager(folder, 3), like)
 
   for corruption in CHECKPOINT_CORRUPTIONS:  # Every corruption, through the restore function.
     copy_dir = str(tmp_path / corruption.replace(' ', '_'))
@@ -646,3 +646,26 @@ def test_a_damaged_checkpoint_is_reported_in_one_line_naming_its_folder(blender_
     assert 'Traceback' not in stderr and not stdout, (script, stderr[-3000:])
     assert _snapshot(copy_dir) == before, script
   assert not (tmp_path / 'renders').exists()
+
+
+def test_checkpoint_step_loads_that_checkpoint_and_names_the_saved_ones_otherwise(
+    blender_scene, tmp_path):
+  run_dir = str(tmp_path / 'run')
+  _debug_run_without_training(blender_scene, run_dir)  # Checkpoints 20 and 40.
+  split = datasets.load_split(blender_scene, 'test')
+  def load(*bindings):
+    config = configs.load_config(['configs/debug.gin'], [
+        f"Config.data_dir = '{blender_scene}'", f"Config.checkpoint_dir = '{run_dir}'",
+        *bindings])
+    return cli.load_trained_model(config, split)
+
+  assert load()[2] == 40
+  assert load('Config.checkpoint_step = 20')[2] == 20
+  with pytest.raises(FilteredNerfError) as info:
+    load('Config.checkpoint_step = 30')
+  assert str(info.value) == (f'{run_dir}: no checkpoint 30 (Config.checkpoint_step); it holds '
+                             '20, 40')
+  # train.py resumes from the newest only: an older step would be trained over.
+  with pytest.raises(FilteredNerfError, match=r'^Config\.checkpoint_step: is for render\.py'):
+    train.main(_args(blender_scene, run_dir, 'Config.checkpoint_step = 20'))
+  assert sorted(os.listdir(run_dir)) == ['20', '40', 'config.gin']
