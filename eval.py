@@ -46,7 +46,9 @@ def main(argv: list[str]) -> None:
                                      desc=f'eval {args.split}')
   result.update(split=args.split, step=step, checkpoint_dir=config.checkpoint_dir,
                 machine=platform.processor() or platform.machine())
-  out = args.out or os.path.join(config.checkpoint_dir, f'eval_{args.split}.json')
+  # A chosen older checkpoint's scores do not overwrite the newest one's.
+  suffix = '' if config.checkpoint_step is None else f'_step{step}'
+  out = args.out or os.path.join(config.checkpoint_dir, f'eval_{args.split}{suffix}.json')
   cli.write_text_atomic(out, json.dumps(result, indent=2) + '\n')
   print(f'{args.split}: PSNR {result["mean"]["psnr"]:.2f} dB, SSIM {result["mean"]["ssim"]:.4f} '
         f'over {len(result["views"])} views (step {step}) -> {out}')

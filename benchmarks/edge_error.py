@@ -71,11 +71,7 @@ def main() -> None:
     blur_px = blur_quality.blur_px(setting)
     radius = footprint_radius_px(blur_px)
     masks = edge_masks(sharp, radius, args.relative_jump, split.far)
-    gt = np.stack(datasets.load_ground_truth(config.data_dir, setting, num_views,
-                                             config.background))
-    views = [blur_quality.with_setting(v, setting, split) for v in base_views]
-    ours = np.stack([models.render_image(ours_fn, v, chunk)['rgb'] for v in views])
-    mc = np.stack([models.render_image(mc_fn, v, chunk)['rgb'] for v in views])
+    gt, ours, mc = render_setting(setting, base_views, split, config, ours_fn, mc_fn)
     row = {'setting': setting['name'], 'parameters': blur_quality.parameters(setting),
            'blur_px': blur_px, 'footprint_radius_px': radius,
            **region_scores(gt, ours, mc, masks, f'mc{args.mc}')}
@@ -91,6 +87,18 @@ def main() -> None:
              'settings': rows, 'per_view': per_view}
   benchmark_io.write_results(args.name, summary, write_table,
                              lambda path, summary: write_figure(path, summary, panels))
+
+
+def render_setting(setting: dict, base_views: list, split, config: configs.Config,
+                   ours_fn, mc_fn) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+  """Ground truth, one evaluation (`ours_fn`) and Monte Carlo (`mc_fn`) of a setting on the
+  views `base_views` (their rays without kernel parameters): each [V, H, W, 3], linear RGB."""
+  gt = np.stack(datasets.load_ground_truth(config.data_dir, setting, len(base_views),
+                                           config.background))
+  views = [blur_quality.with_setting(v, setting, split) for v in base_views]
+  render = lambda fn: np.stack([models.render_image(fn, v, config.render_chunk_size)['rgb']
+                                for v in views])
+  return gt, render(ours_fn), render(mc_fn)
 
 
 def footprint_radius_px(blur_px: float) -> int:

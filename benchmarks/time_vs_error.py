@@ -114,7 +114,8 @@ def parse_args() -> argparse.Namespace:
 
 
 def load(config: configs.Config, split: datasets.SceneSplit, checkpoint_dir: str):
-  """The model and parameters of the newest checkpoint in `checkpoint_dir`."""
+  """The model and parameters of the newest checkpoint in `checkpoint_dir` (or of the step of
+  `Config.checkpoint_step`, in each of the folders: they must all hold it)."""
   model, params, step = cli.load_trained_model(
       dataclasses.replace(config, checkpoint_dir=checkpoint_dir), split)
   return model, params, step

@@ -33,6 +33,17 @@ def open_manager(checkpoint_dir: str, max_to_keep: int) -> ocp.CheckpointManager
   return ocp.CheckpointManager(os.path.abspath(checkpoint_dir), options=options)
 
 
+def saved_steps(checkpoint_dir: str) -> list[int]:
+  """The steps of the checkpoints in `checkpoint_dir`, ascending ([] if it is not a folder);
+  creates nothing."""
+  if not os.path.isdir(checkpoint_dir):
+    return []
+  manager = open_manager(checkpoint_dir, 1)  # max_to_keep only matters when saving.
+  steps = sorted(manager.all_steps())
+  manager.close()
+  return steps
+
+
 def save(manager: ocp.CheckpointManager, step: int, state) -> None:
   """Saves `state` (a pytree) as checkpoint `step`; returns when it is on disk."""
   manager.save(step, args=ocp.args.StandardSave(state), force=True)

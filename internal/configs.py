@@ -227,8 +227,10 @@ def _validate(config: Config) -> None:
                 'render_chunk_size', 'max_checkpoints_to_keep'):
     if getattr(config, field) <= 0:
       fail(field, f'must be positive, got {getattr(config, field)}')
-  if config.checkpoint_step is not None and not config.checkpoint_step >= 0:
-    fail('checkpoint_step', f'must be a step (>= 0) or None, got {config.checkpoint_step}')
+  step = config.checkpoint_step
+  if step is not None and not (isinstance(step, int) and not isinstance(step, bool)
+                               and step >= 0):
+    fail('checkpoint_step', f'must be a step (an integer >= 0) or None, got {step!r}')
   if not (config.lr_init > 0 and config.lr_final > 0):
     fail('lr_init', 'learning rates must be positive')
   if not config.grid_lr_multiplier > 0:

@@ -2,6 +2,7 @@
 2% verdicts, blur_quality's like-for-like table, PSNR at equal training time, and that
 the committed tables are what their JSON says."""
 
+import argparse
 import os
 import sys
 import types
@@ -20,6 +21,7 @@ import equal_time  # noqa: E402
 import gap_to_monte_carlo  # noqa: E402
 import latest_tables  # noqa: E402
 import time_vs_error  # noqa: E402
+from internal import checkpoints  # noqa: E402
 from internal import configs  # noqa: E402
 from internal import errors  # noqa: E402
 
@@ -218,21 +220,56 @@ def test_blur_quality_selects_named_settings_and_names_the_unknown():
     blur_quality.select_settings(settings, 's0,s7', 'scene')
 
 
-def test_gap_to_monte_carlo_scores_the_saved_steps_or_names_the_missing(tmp_path, capsys):
-  import argparse
-  from internal import checkpoints
-  manager = checkpoints.open_manager(str(tmp_path / 'run'), 5)
+def test_gap_to_monte_carlo_takes_saved_steps_in_order_and_names_the_missing(tmp_path, capsys):
+  run_dir = str(tmp_path / 'run')
+  manager = checkpoints.open_manager(run_dir, 5)
   for step in (10, 5):
     checkpoints.save(manager, step, {'w': np.full(2, step, np.float32)})
   manager.close()
-  config = types.SimpleNamespace(checkpoint_dir=str(tmp_path / 'run'), max_checkpoints_to_keep=3)
   parser = argparse.ArgumentParser()
-  assert gap_to_monte_carlo.saved_steps(config, parser, '') == [5, 10]
-  assert gap_to_monte_carlo.saved_steps(config, parser, '10') == [10]
+  assert gap_to_monte_carlo.chosen_steps(parser, run_dir, '') == [5, 10]
+  assert gap_to_monte_carlo.chosen_steps(parser, run_dir, '10,5,10') == [5, 10]
+  for text, message in [('5,7', f'--steps: {run_dir} holds no checkpoint [7]; it holds [5, 10]'),
+                        ('5,', "--steps: '5,' is not comma-separated steps")]:
+    with pytest.raises(SystemExit):
+      gap_to_monte_carlo.chosen_steps(parser, run_dir, text)
+    assert message in capsys.readouterr().err
+  missing = str(tmp_path / 'typo')
   with pytest.raises(SystemExit):
-    gap_to_monte_carlo.saved_steps(config, parser, '5,7')
-  assert f'--steps: {tmp_path / "run"} holds no checkpoint [7]; it holds [5, 10]' in (
-      capsys.readouterr().err)
+    gap_to_monte_carlo.chosen_steps(parser, missing, '')
+  assert 'holds no checkpoint (train first)' in capsys.readouterr().err
+  assert not os.path.exists(missing)  # Reading the steps creates no folder.
+
+
+def test_gap_to_monte_carlo_scores_ours_minus_monte_carlo_per_region(tmp_path):
+  from internal import evaluation
+  rng = np.random.default_rng(0)
+  gt = rng.uniform(0.2, 0.8, (2, 6, 8, 3)).astype(np.float32)
+  masks = np.zeros((2, 6, 8), bool)
+  masks[:, :, :3] = True
+  mc = gt + 0.01
+  ours = gt - 0.003
+  ours[:, :, :3] += 0.04  # Ours worse than Monte Carlo on the edge pixels, better elsewhere.
+  scores = gap_to_monte_carlo.gap_scores(gt, ours, mc, masks)
+  assert scores['gap']['edge'] < 0 < scores['gap']['smooth']
+  for region, mask in [('all', np.ones_like(masks)), ('edge', masks), ('smooth', ~masks)]:
+    assert scores['gap'][region] == pytest.approx(
+        evaluation.masked_psnr(ours, gt, mask) - evaluation.masked_psnr(mc, gt, mask))
+  assert scores['ours_vs_mc_psnr'] == pytest.approx(
+      evaluation.masked_psnr(ours, mc, np.ones_like(masks)))
+  with np.errstate(divide='ignore'):  # Identical renders: ours against MC is infinite PSNR.
+    assert gap_to_monte_carlo.gap_scores(gt, mc, mc, masks)['gap'] == {
+        'all': 0.0, 'edge': 0.0, 'smooth': 0.0}
+  rows = [{'step': step, 'setting': name, 'blur_px': 4.5, 'sharp_psnr': 40.0, **scores}
+          for step in (10, 20) for name in ('s0', 's2')]
+  summary = {'name': 'gap', 'configs': ['c.gin'], 'bindings': [], 'mc': 256, 'views': 2,
+             'relative_jump': 0.12, 'mask_step': 20, 'machine': 'here', 'rows': rows}
+  gap_to_monte_carlo.write_table(str(tmp_path / 'gap.md'), summary)
+  gap_to_monte_carlo.write_plot(str(tmp_path / 'gap.png'), summary)
+  table = (tmp_path / 'gap.md').read_text()
+  assert f'| 20 | s2 | 4.5 | 40.00 | {scores["all"]["ours"]:.2f} |' in table
+  assert f'{scores["gap"]["edge"]:+.2f} | {scores["gap"]["smooth"]:+.2f} |' in table
+  assert (tmp_path / 'gap.png').stat().st_size > 0
 
 
 def test_latest_tables_replaces_only_the_marked_section(tmp_path):

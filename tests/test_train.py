@@ -649,7 +649,7 @@ def test_a_damaged_checkpoint_is_reported_in_one_line_naming_its_folder(blender_
 
 
 def test_checkpoint_step_loads_that_checkpoint_and_names_the_saved_ones_otherwise(
-    blender_scene, tmp_path):
+    blender_scene, tmp_path, capsys):
   run_dir = str(tmp_path / 'run')
   _debug_run_without_training(blender_scene, run_dir)  # Checkpoints 20 and 40.
   split = datasets.load_split(blender_scene, 'test')
@@ -661,6 +661,10 @@ def test_checkpoint_step_loads_that_checkpoint_and_names_the_saved_ones_otherwis
 
   assert load()[2] == 40
   assert load('Config.checkpoint_step = 20')[2] == 20
+  assert 'warning' not in capsys.readouterr().err  # Which step is read is no config change.
+  for bad in ('True', '20.0', '-1', "'20'"):  # True == 1 and 20.0 == 20 would pass a lookup.
+    with pytest.raises(FilteredNerfError, match=r'^Config\.checkpoint_step: must be a step'):
+      load(f'Config.checkpoint_step = {bad}')
   with pytest.raises(FilteredNerfError) as info:
     load('Config.checkpoint_step = 30')
   assert str(info.value) == (f'{run_dir}: no checkpoint 30 (Config.checkpoint_step); it holds '
