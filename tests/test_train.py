@@ -665,6 +665,12 @@ def test_checkpoint_step_loads_that_checkpoint_and_names_the_saved_ones_otherwis
   for bad in ('True', '20.0', '-1', "'20'"):  # True == 1 and 20.0 == 20 would pass a lookup.
     with pytest.raises(FilteredNerfError, match=r'^Config\.checkpoint_step: must be a step'):
       load(f'Config.checkpoint_step = {bad}')
+  import eval as eval_command
+  eval_command.main(_args(blender_scene, run_dir, 'Config.checkpoint_step = 20'))
+  assert not os.path.exists(os.path.join(run_dir, 'eval_test.json'))  # The newest's name.
+  with open(os.path.join(run_dir, 'eval_test_step20.json')) as f:
+    assert json.load(f)['step'] == 20
+  os.remove(os.path.join(run_dir, 'eval_test_step20.json'))
   with pytest.raises(FilteredNerfError) as info:
     load('Config.checkpoint_step = 30')
   assert str(info.value) == (f'{run_dir}: no checkpoint 30 (Config.checkpoint_step); it holds '
