@@ -115,6 +115,7 @@ RESULTS = benchmark_io.RESULTS
                                           (edge_error, 'motion_grid_views_edges'),
                                           (gap_to_monte_carlo, 'dof_grid_n24_gap'),
                                           (gap_to_monte_carlo, 'dof_grid_n24_gap_s2'),
+                                          (gap_to_monte_carlo, 'motion_grid_n24_gap'),
                                           (equal_time, 'dof_grid_vs_cpu_equal_time'),
                                           (empty_space, 'dof_grid_empty_space')])
 def test_tables_are_what_their_json_says(module, name, tmp_path):
