@@ -14,10 +14,10 @@ last step's sharp render (the same pixels at every step) and over the rest
 evaluation against the Monte Carlo render itself (how far one evaluation is from its own model's
 blur, Monte Carlo noise included). The sharp render's PSNR on the same views gives the scale.
 A gap that narrows as training goes on is still being learnt; one that stays while the sharp
-render improves is not closed by more of the same training. Writes results/<name>.json, .md and .png (gap against step), after
-each checkpoint (an interrupted run keeps the steps it finished), and <name>_views.png: the
-first view of each setting at the last step (edge_error.py's figure: ground truth, both renders,
-their errors, the edge pixels).
+render improves is not closed by more of the same training. Writes results/<name>.json, .md
+and .png (gap against step) after each checkpoint (an interrupted run keeps the steps it
+finished), and <name>_views.png: the first view of each setting at the last step (edge_error.py's
+figure: ground truth, both renders, their errors, the edge pixels).
 """
 
 import argparse
@@ -64,10 +64,11 @@ def main() -> None:
   if config.checkpoint_step is not None:
     parser.error('Config.checkpoint_step: this script picks the checkpoints (--steps)')
   split = cli.load_split(config, 'test')
+  args.views = min(args.views, len(split.names))
   steps = chosen_steps(parser, config.checkpoint_dir, args.steps)
   rows = []
   summary = {'name': args.name, 'configs': args.gin_configs, 'bindings': args.gin_bindings,
-             'filter': args.filter, 'mc': args.mc, 'views': min(args.views, len(split.names)),
+             'filter': args.filter, 'mc': args.mc, 'views': args.views,
              'relative_jump': args.relative_jump, 'mask_step': steps[-1],
              'machine': render_command.machine_name(), 'rows': rows}
   masks = settings = None
@@ -120,14 +121,13 @@ def checkpoint_rows(step: int, model, params, kernels: tuple, settings: list[dic
   """One row per setting for the checkpoint at `step` (see the module docstring); the first
   view's (setting, ground truth, one evaluation, Monte Carlo, edge mask) per setting; and the
   edge masks [V, H, W] by setting: `masks` where given, else this step's."""
-  num_views = min(args.views, len(split.names))
   render_fn = train_utils.make_render_fn(model, params)
   mc_fn = train_utils.make_monte_carlo_render_fn(model, params, kernels, args.mc, seed=args.mc)
-  base_views = [split.rays(i) for i in range(num_views)]
+  base_views = [split.rays(i) for i in range(args.views)]  # args.views <= the split's views.
   sharp = [models.render_image(render_fn, v, config.render_chunk_size) for v in base_views]
-  sharp_psnr = evaluation.masked_psnr(np.stack([s['rgb'] for s in sharp]),
-                                      np.stack(split.images[:num_views]),
-                                      np.ones((num_views,) + split.images[0].shape[:2], bool))
+  sharp_rgb = np.stack([s['rgb'] for s in sharp])
+  sharp_psnr = evaluation.masked_psnr(sharp_rgb, np.stack(split.images[:args.views]),
+                                      np.ones(sharp_rgb.shape[:-1], bool))
   if masks is None:
     masks = {s['name']: edge_error.edge_masks(
         sharp, edge_error.footprint_radius_px(blur_quality.blur_px(s)), args.relative_jump,

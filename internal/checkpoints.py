@@ -63,15 +63,15 @@ def restore(manager: ocp.CheckpointManager, like, config_differences: Sequence[s
   built `like`): where they are not empty and orbax cannot restore an intact checkpoint, the
   error names them instead: a changed architecture, not damage, is then the likely cause.
   """
-  saved_steps = sorted(manager.all_steps())
-  if not saved_steps:
+  steps = sorted(manager.all_steps())  # (Not the module's saved_steps: it opens a manager.)
+  if not steps:
     return None
   if step is None:
-    step = saved_steps[-1]
-  elif step not in saved_steps:
+    step = steps[-1]
+  elif step not in steps:
     raise errors.FilteredNerfError(
         f'{manager.directory}: no checkpoint {step} (Config.checkpoint_step); it holds '
-        f'{", ".join(map(str, saved_steps))}')
+        f'{", ".join(map(str, steps))}')
   path = os.path.join(str(manager.directory), str(step))
   damage = _check_file_list(path)
   if damage is None:
