@@ -116,6 +116,11 @@ RESULTS = benchmark_io.RESULTS
                                           (gap_to_monte_carlo, 'dof_grid_n24_gap'),
                                           (gap_to_monte_carlo, 'dof_grid_n24_gap_s2'),
                                           (gap_to_monte_carlo, 'motion_grid_n24_gap'),
+                                          (gap_to_monte_carlo, 'dof_grid_n24_wide_gap'),
+                                          (gap_to_monte_carlo, 'dof_grid_n24_wide_gap_s2'),
+                                          (gap_to_monte_carlo, 'dof_grid_n24_k12_gap'),
+                                          (gap_to_monte_carlo, 'dof_grid_n24_k12_gap_s2'),
+                                          (blur_quality, 'dof_grid_n24_parts_12k'),
                                           (equal_time, 'dof_grid_vs_cpu_equal_time'),
                                           (empty_space, 'dof_grid_empty_space')])
 def test_tables_are_what_their_json_says(module, name, tmp_path):
