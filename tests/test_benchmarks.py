@@ -116,6 +116,7 @@ RESULTS = benchmark_io.RESULTS
                                           (gap_to_monte_carlo, 'dof_grid_n24_gap'),
                                           (gap_to_monte_carlo, 'dof_grid_n24_gap_s2'),
                                           (gap_to_monte_carlo, 'motion_grid_n24_gap'),
+                                          (gap_to_monte_carlo, 'motion_grid_n24_gap_s2'),
                                           (gap_to_monte_carlo, 'dof_grid_n24_wide_gap'),
                                           (gap_to_monte_carlo, 'dof_grid_n24_wide_gap_s2'),
                                           (gap_to_monte_carlo, 'dof_grid_n24_k12_gap'),
