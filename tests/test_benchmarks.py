@@ -115,6 +115,7 @@ RESULTS = benchmark_io.RESULTS
                                           (edge_error, 'motion_grid_views_edges'),
                                           (gap_to_monte_carlo, 'dof_grid_n24_gap'),
                                           (gap_to_monte_carlo, 'dof_grid_n24_gap_s2'),
+                                          (gap_to_monte_carlo, 'dof_grid_n24_gap_20k'),
                                           (gap_to_monte_carlo, 'motion_grid_n24_gap'),
                                           (gap_to_monte_carlo, 'motion_grid_n24_gap_s2'),
                                           (gap_to_monte_carlo, 'dof_grid_n24_wide_gap'),
