@@ -3,6 +3,7 @@
 the committed tables are what their JSON says."""
 
 import argparse
+import glob
 import os
 import sys
 import types
@@ -105,6 +106,10 @@ def test_edge_error_scores_each_view_over_all_settings_and_its_own_pixels():
 
 
 RESULTS = benchmark_io.RESULTS
+# Every committed gap_to_monte_carlo result (its names end in _gap or _gap_<suffix>), found
+# rather than listed, so a new run's table is checked without editing this file.
+GAP_RESULTS = sorted(os.path.basename(path)[:-len('.json')]
+                     for path in glob.glob(os.path.join(RESULTS, '*_gap*.json')))
 
 
 @pytest.mark.parametrize('module, name', [(blur_quality, 'dof_grid_parts_quality'),
@@ -113,24 +118,17 @@ RESULTS = benchmark_io.RESULTS
                                           (time_vs_error, 'time_vs_error'),
                                           (time_vs_error, 'time_vs_error_mc64'),
                                           (edge_error, 'motion_grid_views_edges'),
-                                          (gap_to_monte_carlo, 'dof_grid_n24_gap'),
-                                          (gap_to_monte_carlo, 'dof_grid_n24_gap_s2'),
-                                          (gap_to_monte_carlo, 'dof_grid_n24_gap_20k'),
-                                          (gap_to_monte_carlo, 'motion_grid_n24_gap'),
-                                          (gap_to_monte_carlo, 'motion_grid_n24_gap_s2'),
-                                          (gap_to_monte_carlo, 'dof_grid_n24_wide_gap'),
-                                          (gap_to_monte_carlo, 'dof_grid_n24_wide_gap_s2'),
-                                          (gap_to_monte_carlo, 'dof_grid_n24_k12_gap'),
-                                          (gap_to_monte_carlo, 'dof_grid_n24_k12_gap_s2'),
                                           (blur_quality, 'dof_grid_n24_parts_12k'),
                                           (equal_time, 'dof_grid_vs_cpu_equal_time'),
-                                          (empty_space, 'dof_grid_empty_space')])
+                                          (empty_space, 'dof_grid_empty_space')]
+                         + [(gap_to_monte_carlo, name) for name in GAP_RESULTS])
 def test_tables_are_what_their_json_says(module, name, tmp_path):
   """Each committed table (parts columns included: the aperture's for depth of field, the
   exposure's for motion) is what the table writer makes of the committed JSON beside it."""
   import json
   with open(os.path.join(RESULTS, name + '.json')) as f:
     summary = json.load(f)
+  assert summary['name'] == name  # The file is the run it says it is.
   module.write_table(str(tmp_path / 'table.md'), summary)
   with open(os.path.join(RESULTS, name + '.md')) as f:
     committed = f.read()
