@@ -58,6 +58,14 @@ class Config:
       ray's weights together in depth, and a blurred ray past an out-of-focus occluder rightly
       has them apart (the occluder's share in front, what is behind it after); 'sharp' leaves
       blurred rays out of it (they count as zero in the mean).
+    blur_target: what a blurred training ray x∘v is fitted to. 'pixel': the unperturbed
+      training pixel gt(x), the filtered loss of DESIGN.md section 2 (its expectation over the
+      kernel is the blurred photo). 'sharp_monte_carlo': the model's own sharp render averaged
+      over `blur_target_samples` kernel draws around x∘v, without gradient (a teacher with the
+      same expectation through the sharp field, and less spread than one pixel); sharp rays
+      keep their pixel. An experiment on the one-evaluation deficit (README); 'pixel' traces no
+      teacher.
+    blur_target_samples: kernel draws of the 'sharp_monte_carlo' target, each a full render.
     seed: seeds parameter init, ray batches and jitter (the same seed repeats a run exactly).
     print_every: steps between metrics lines (progress bar, metrics.jsonl).
     checkpoint_every: steps between checkpoints (one is also written at the end).
@@ -93,6 +101,8 @@ class Config:
   interlevel_loss_mult: float = 1.0
   distortion_loss_mult: float = 0.01
   distortion_loss_rays: str = 'all'
+  blur_target: str = 'pixel'
+  blur_target_samples: int = 4
   seed: int = 0
   print_every: int = 100
   checkpoint_every: int = 5000
@@ -132,7 +142,8 @@ TRAINING_ONLY = (
     'Config.lr_final', 'Config.lr_warmup_steps', 'Config.adam_beta1', 'Config.adam_beta2',
     'Config.adam_eps', 'Config.grad_max_norm', 'Config.grid_lr_multiplier', 'Config.data_loss',
     'Config.data_loss_space', 'Config.all_sharp_fraction', 'Config.interlevel_loss_mult',
-    'Config.distortion_loss_mult', 'Config.distortion_loss_rays', 'Config.seed',
+    'Config.distortion_loss_mult', 'Config.distortion_loss_rays', 'Config.blur_target',
+    'Config.blur_target_samples', 'Config.seed',
     'Model.anneal_slope', 'Model.stop_level_grad', 'Model.single_jitter', 'NerfMLP.init_scale',
     'PropMLP.init_scale', 'LensFilter.aperture_range', 'LensFilter.sharp_fraction',
     'MotionFilter.sharp_fraction', 'MotionFilter.magnitude_range')
@@ -239,6 +250,10 @@ def _validate(config: Config) -> None:
     fail('data_loss', f'{config.data_loss!r} is not "mse" or "filtered_mle"')
   if config.distortion_loss_rays not in ('all', 'sharp'):
     fail('distortion_loss_rays', f'{config.distortion_loss_rays!r} is not "all" or "sharp"')
+  if config.blur_target not in ('pixel', 'sharp_monte_carlo'):
+    fail('blur_target', f'{config.blur_target!r} is not "pixel" or "sharp_monte_carlo"')
+  if config.blur_target_samples <= 0:
+    fail('blur_target_samples', f'must be positive, got {config.blur_target_samples}')
   if config.view_sampling not in ('uniform', 'balanced'):
     fail('view_sampling', f'{config.view_sampling!r} is not "uniform" or "balanced"')
   if config.data_loss_space not in ('srgb', 'linear'):

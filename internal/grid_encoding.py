@@ -327,7 +327,7 @@ def level_weights(cov: jax.Array, resolutions: Sequence[int]) -> jax.Array:
 
 def encode(tables: Sequence[jax.Array], mean: jax.Array, cov: jax.Array,
            resolutions: Sequence[int], num_points: int = 6,
-           attenuation: str = 'isotropic') -> jax.Array:
+           attenuation: str = 'isotropic', average: bool = True) -> jax.Array:
   """Features of Gaussians pre-filtered by them: w_l * mean_k f_l(mu + L u_k), see the module.
 
   Args:
@@ -339,8 +339,11 @@ def encode(tables: Sequence[jax.Array], mean: jax.Array, cov: jax.Array,
       (multisamples of Sigma - h I with `spread_offsets`, attenuation of h and of the
       points' spacing; num_points in `RESIDUAL_NUM_POINTS`).
 
+    average: False keeps the multisamples apart, each attenuated: [N, K, L * F] (an MLP that
+      averages its outputs over them instead of reading their mean feature).
+
   Returns:
-    [N, L * F] features, level-major.
+    [N, L * F] features, level-major ([N, K, L * F] when not `average`).
   """
   if attenuation == 'isotropic':
     points = multisample(mean, cov, unit_offsets(num_points))            # [N, K, 3]
@@ -361,9 +364,10 @@ def encode(tables: Sequence[jax.Array], mean: jax.Array, cov: jax.Array,
     raise ValueError(f'attenuation must be one of {ATTENUATIONS}, got {attenuation!r}')
   num, k = points.shape[:2]
   features = grid_lookup(tables, points.reshape(num * k, 3), resolutions)
-  features = jnp.mean(features.reshape((num, k) + features.shape[1:]), axis=1)  # [N, L, F]
-  features = weights[..., None] * features
-  return features.reshape(num, -1)
+  features = features.reshape((num, k) + features.shape[1:])  # [N, K, L, F]
+  if average:
+    return (weights[..., None] * jnp.mean(features, axis=1)).reshape(num, -1)
+  return (weights[:, None, :, None] * features).reshape(num, k, -1)
 
 
 def normalize_to_box(mean: jax.Array, cov: jax.Array, box: jax.Array

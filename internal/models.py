@@ -74,6 +74,7 @@ class GridEncoding(nn.Module):
   features_per_level: int
   num_multisamples: int
   attenuation: str
+  average: bool = True
   init_scale: float = 1e-4
 
   @nn.compact
@@ -90,7 +91,7 @@ class GridEncoding(nn.Module):
         self.param('box', lambda _: jnp.asarray(self.box, jnp.float32).reshape(2, 3)))
     unit_means, unit_covs = grid_encoding.normalize_to_box(means, covs, box)
     return grid_encoding.encode(tables, unit_means, unit_covs, resolutions,
-                                self.num_multisamples, self.attenuation)
+                                self.num_multisamples, self.attenuation, self.average)
 
 
 class MLP(nn.Module):
@@ -105,8 +106,12 @@ class MLP(nn.Module):
   `grid_*` attributes; `grid_box` is set by the Model). With 'ipe' no grid code is traced.
   `grid_attenuation` ('isotropic' or 'residual', see internal/grid_encoding.py) is how the grid
   splits a Gaussian between multisamples and level attenuation; 'residual' keeps the detail
-  across a long thin Gaussian (a motion streak). `occupancy` (set by the Model) makes the first
-  output log(1 - o) of an occupancy o = sigmoid(raw + density_bias) instead of a density.
+  across a long thin Gaussian (a motion streak). `grid_average` ('features' or 'outputs') is
+  where the grid's multisamples are averaged: their features before the MLP (Zip-NeRF's), or
+  the MLP's density (occupancy) and colour, each multisample through the MLP (K times its
+  FLOPs; an experiment on the one-evaluation deficit, README). `occupancy` (set by the Model)
+  makes the first output log(1 - o) of an occupancy o = sigmoid(raw + density_bias) instead
+  of a density.
   """
   net_depth: int = 8
   net_width: int = 256
@@ -130,6 +135,7 @@ class MLP(nn.Module):
   grid_features_per_level: int = 2
   grid_multisamples: int = 6
   grid_attenuation: str = 'isotropic'
+  grid_average: str = 'features'
   grid_box: tuple | None = None
   num_sample_features: int = 0
   occupancy: bool = False
@@ -166,6 +172,14 @@ class MLP(nn.Module):
     dense = lambda width, **kw: nn.Dense(width, name=next(names), **kw)
     he_dense = lambda width: dense(width, kernel_init=nn.initializers.he_uniform())
     encoded = self._encode(means, covs)
+    num_points = 1
+    if encoded.ndim == 3:  # grid_average 'outputs': every multisample through the MLP.
+      num_points = encoded.shape[1]
+      encoded = encoded.reshape(-1, encoded.shape[-1])
+      repeat = lambda a: jnp.repeat(a, num_points, axis=0)
+      viewdirs = None if viewdirs is None else repeat(viewdirs)
+      if sample_features is not None:
+        sample_features = sample_features._replace(scale=repeat(sample_features.scale))
     x = encoded
     for i in range(self.net_depth):
       if i in (0, self.skip_layer):  # The layers that see the inputs.
@@ -182,6 +196,12 @@ class MLP(nn.Module):
     raw_density = dense(1)(x)[..., 0] + self.density_bias
     density = (jax.nn.log_sigmoid(-raw_density) if self.occupancy
                else nn.softplus(raw_density))
+    # Mean over the multisamples: of the density, or of the occupancy o (log(1 - o) is what
+    # the MLP returns, so the mean of exp of it, in logs).
+    by_point = lambda a: a.reshape((-1, num_points) + a.shape[1:])
+    if num_points > 1:
+      density = (jax.nn.logsumexp(by_point(density), axis=1) - np.log(num_points)
+                 if self.occupancy else jnp.mean(by_point(density), axis=1))
     if self.disable_rgb:
       return density, None
 
@@ -191,6 +211,8 @@ class MLP(nn.Module):
     for _ in range(self.net_depth_viewdirs):
       y = nn.relu(he_dense(self.net_width_viewdirs)(y))
     rgb = nn.sigmoid(dense(3)(y)) * (1 + 2 * self.rgb_padding) - self.rgb_padding
+    if num_points > 1:
+      rgb = jnp.mean(by_point(rgb), axis=1)
     return density, rgb
 
   def _encode(self, means: jax.Array, covs: jax.Array) -> jax.Array:
@@ -210,6 +232,9 @@ class MLP(nn.Module):
       raise errors.FilteredNerfError(
           f'{name}.grid_attenuation: {self.grid_attenuation!r} is not one of '
           f'{grid_encoding.ATTENUATIONS}')
+    if self.grid_average not in ('features', 'outputs'):
+      raise errors.FilteredNerfError(
+          f'{name}.grid_average: {self.grid_average!r} is not "features" or "outputs"')
     if self.grid_multisamples not in grid_encoding.NUM_POINTS:
       raise errors.FilteredNerfError(
           f'{name}.grid_multisamples: must be one of {grid_encoding.NUM_POINTS}, got '
@@ -225,7 +250,7 @@ class MLP(nn.Module):
         log2_table_size=self.grid_log2_table_size,
         features_per_level=self.grid_features_per_level,
         num_multisamples=self.grid_multisamples, attenuation=self.grid_attenuation,
-        name='grid')(means, covs)
+        average=self.grid_average == 'features', name='grid')(means, covs)
 
 
 class _InputDense(nn.Module):

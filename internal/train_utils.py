@@ -201,7 +201,11 @@ def compute_loss(params, model: models.Model, config: configs.Config, batch: Bat
   key_kernel, key_render = jax.random.split(rng)
   rays = apply_filter_kernels(model, key_kernel, batch.rays, config.all_sharp_fraction)
   renderings = model.apply({'params': params}, key_render, rays, train_frac)
-  data = data_loss(config, renderings[-1]['rgb'], batch.rgb)
+  target = batch.rgb
+  if config.blur_target == 'sharp_monte_carlo':
+    target = sharp_monte_carlo_target(params, model, config.blur_target_samples,
+                                      jax.random.fold_in(rng, 1), rays, batch.rgb, train_frac)
+  data = data_loss(config, renderings[-1]['rgb'], target)
   interlevel = losses.interlevel_loss(renderings)
   distortion = losses.distortion_loss(
       renderings, sharp_rays(model, rays) if config.distortion_loss_rays == 'sharp' else None)
@@ -211,6 +215,26 @@ def compute_loss(params, model: models.Model, config: configs.Config, batch: Bat
                        - image.linear_to_srgb(batch.rgb))**2)
   return loss, {'loss': loss, 'data_loss': data, 'interlevel_loss': interlevel,
                 'distortion_loss': distortion, 'psnr': image.mse_to_psnr(srgb_mse)}
+
+
+def sharp_monte_carlo_target(params, model: models.Model, num_samples: int, rng: jax.Array,
+                             rays: camera_utils.Rays, pixels: jax.Array, train_frac: jax.Array
+                             ) -> jax.Array:
+  """[R, 3] the 'sharp_monte_carlo' blur target (Config.blur_target): for each blurred ray of
+  `rays` (x∘v, carrying its filters' parameters), the mean of `num_samples` sharp renders of
+  the model at kernel draws around it, with no gradient; sharp rays keep `pixels` [R, 3]."""
+  sharp = sharp_rays(model, rays)
+  if sharp is None:  # No filter carries parameters: nothing is blurred.
+    return pixels
+  kernel_filters = tuple(f for f in model.filters if getattr(rays, f.field) is not None)
+  frozen = jax.lax.stop_gradient(params)
+  renders = [
+      model.apply({'params': frozen}, jax.random.fold_in(rng, 2 * k),
+                  sharp_kernel_sample(model, kernel_filters, jax.random.fold_in(rng, 2 * k + 1),
+                                      rays), train_frac)[-1]['rgb']
+      for k in range(num_samples)]
+  teacher = jax.lax.stop_gradient(sum(renders) / num_samples)
+  return jnp.where(sharp[:, None], pixels, teacher)
 
 
 def make_train_step(model: models.Model, config: configs.Config, mesh: Mesh):
@@ -370,11 +394,16 @@ def _compiled_sharp_perturbation(model: models.Model, kernel_filters: tuple) -> 
   A program apart from the render's: compiled into one program with it, XLA on CPU made each
   depth-of-field sample take 1.38x the render of the same moved rays (timed alternately, 7
   rounds), the perturbation itself taking 1.7 ms of it."""
-  @jax.jit
-  def move(key, rays):
-    rays = filters_lib.perturb_in_order(kernel_filters, key, rays)
-    return rays.replace(**{f.field: None for f in model.filters})
-  return move
+  return jax.jit(functools.partial(sharp_kernel_sample, model, kernel_filters))
+
+
+def sharp_kernel_sample(model: models.Model, kernel_filters: tuple, key: jax.Array,
+                        rays: camera_utils.Rays) -> camera_utils.Rays:
+  """The rays moved by one draw of each of `kernel_filters` (with the parameters the rays
+  carry), stripped of every filter parameter of the model: rendered, they are one Monte Carlo
+  sample of the blur, through the sharp model."""
+  rays = filters_lib.perturb_in_order(kernel_filters, key, rays)
+  return rays.replace(**{f.field: None for f in model.filters})
 
 
 def construct_model(config: configs.Config, split: datasets.SceneSplit) -> models.Model:

@@ -15,6 +15,7 @@ sys.path.insert(0, os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(
                                 'benchmarks'))
 import benchmark_io  # noqa: E402
 import blur_quality  # noqa: E402
+import compositing_order  # noqa: E402
 import cost_of_features  # noqa: E402
 import edge_error  # noqa: E402
 import empty_space  # noqa: E402
@@ -120,7 +121,9 @@ GAP_RESULTS = sorted(os.path.basename(path)[:-len('.json')]
                                           (edge_error, 'motion_grid_views_edges'),
                                           (blur_quality, 'dof_grid_n24_parts_12k'),
                                           (equal_time, 'dof_grid_vs_cpu_equal_time'),
-                                          (empty_space, 'dof_grid_empty_space')]
+                                          (empty_space, 'dof_grid_empty_space'),
+                                          (compositing_order,
+                                           'dof_grid_n24_teacher_compositing_4k')]
                          + [(gap_to_monte_carlo, name) for name in GAP_RESULTS])
 def test_tables_are_what_their_json_says(module, name, tmp_path):
   """Each committed table (parts columns included: the aperture's for depth of field, the
@@ -139,6 +142,31 @@ def test_tables_are_what_their_json_says(module, name, tmp_path):
   if name.startswith('time'):
     assert 'ours, aperture in 4 parts (4 evaluations)' in written
     assert 'ours, exposure in 2 parts (2 evaluations)' in written
+
+
+@pytest.mark.usefixtures('small_mlps')
+def test_compositing_orders_agree_without_an_aperture_and_part_with_one():
+  """compositing_order.py: with A = 0 every lens ray is the chief ray, so averaging the field
+  over the beam before compositing is compositing each ray; with an aperture the beam's mean
+  colour is not the per-ray average."""
+  import jax
+  from conftest import synthetic_rays
+  from internal import filters
+  from internal import models
+  lens = filters.LensFilter().with_scene(2.0, 6.0, 1.0)
+  model = models.Model(num_prop_samples=8, num_nerf_samples=4, filters=(lens,),
+                       nerf_opacity='occupancy')
+  rays = synthetic_rays(12)
+  with_aperture = lambda a: rays.replace(lens=np.broadcast_to(np.float32([4.0, a]), (12, 2)))
+  params = model.init(jax.random.PRNGKey(0), None, with_aperture(0.0), 1.0)['params']
+  renders = lambda a: {k: np.asarray(v) for k, v in compositing_order.compositing_orders(
+      model, params, lens, 6, 32, with_aperture(a)).items()}
+  sharp = renders(0.0)
+  for name in ('beam_mean_colour', 'beam_weighted_colour'):
+    np.testing.assert_allclose(sharp[name], sharp['per_ray'], atol=1e-5)
+  blurred = renders(0.5)
+  assert np.abs(blurred['beam_mean_colour'] - blurred['per_ray']).max() > 1e-3
+  assert np.abs(blurred['per_ray'] - sharp['per_ray']).max() > 1e-3
 
 
 def test_program_digest_tells_the_same_computation_from_another():

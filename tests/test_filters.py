@@ -184,6 +184,42 @@ def test_monte_carlo_draws_its_samples_from_the_rays_not_from_how_often_it_was_c
       model, params, (lens,), 2, seed=6)(rays)['rgb']) - first).max() > 1e-5
 
 
+def test_sharp_monte_carlo_target_is_the_sharp_models_beam_average_on_blurred_rays_only(lens):
+  """Config.blur_target = 'sharp_monte_carlo': sharp rays keep their pixel; a blurred ray's
+  target converges to the average of training-mode sharp renders at lens draws around it
+  (estimated here with lens.perturb directly), which its one-evaluation render is not; and no
+  gradient flows through it."""
+  n = 16
+  rays = _rays(n).replace(lens=np.float32([[3.0, 0.0]] * 8 + [[3.0, 0.8]] * 8))
+  model = models.Model(num_prop_samples=8, num_nerf_samples=4, filters=(lens,))
+  params = model.init(jax.random.PRNGKey(0), None, rays, 1.0)['params']
+  pixels = np.random.default_rng(0).uniform(size=(n, 3)).astype(np.float32)
+  target = lambda p, k, key: train_utils.sharp_monte_carlo_target(p, model, k, key, rays,
+                                                                  pixels, 1.0)
+  teacher = np.asarray(jax.jit(lambda key: target(params, 64, key))(jax.random.PRNGKey(3)))
+  np.testing.assert_array_equal(teacher[:8], pixels[:8])
+
+  def independent_sample(key):
+    key_lens, key_render = jax.random.split(key)
+    moved = lens.perturb(key_lens, rays).replace(lens=None)
+    return model.apply({'params': params}, key_render, moved, 1.0)[-1]['rgb']
+  keys = jax.random.split(jax.random.PRNGKey(100), 256)
+  reference = np.asarray(jnp.mean(jax.jit(jax.vmap(independent_sample))(keys), 0))
+  # What a wrong target would be: the one-evaluation render, or the sharp render unmoved.
+  render = train_utils.make_render_fn(model, params)
+  wrong = [np.asarray(render(r)['rgb'])[8:] for r in (rays, rays.replace(lens=None))]
+  error = lambda rgb: np.abs(rgb - reference[8:]).max()
+  assert error(teacher[8:]) < 0.3 * min(error(w) for w in wrong)
+  grads = jax.grad(lambda p: jnp.sum(target(p, 2, jax.random.PRNGKey(1))))(params)
+  assert all(float(jnp.abs(g).max()) == 0 for g in jax.tree_util.tree_leaves(grads))
+
+
+def test_bad_blur_target_is_a_user_error(tmp_path):
+  for binding in ("Config.blur_target = 'teacher'", 'Config.blur_target_samples = 0'):
+    with pytest.raises(errors.FilteredNerfError, match=binding.split(' =')[0]):
+      configs.load_config([], [f"Config.data_dir = '{tmp_path}'", binding])
+
+
 def test_dof_config_builds_a_lens_model(blender_scene):
   from internal import datasets
   config = configs.load_config(['configs/dof.gin'], [f"Config.data_dir = '{blender_scene}'"])

@@ -107,3 +107,49 @@ def test_occupancy_nerf_level_renders_with_the_same_parameters_as_density():
   np.testing.assert_allclose(np.asarray(out_o[-1]['acc']), weights.sum(-1), atol=1e-6)
   with pytest.raises(errors.FilteredNerfError, match='Model.nerf_opacity'):
     density.clone(nerf_opacity='alpha').init(jax.random.PRNGKey(0), None, rays, 1.0)
+
+
+@pytest.mark.parametrize('occupancy', [False, True])
+def test_grid_outputs_average_is_the_mean_of_each_multisample_through_the_mlp(occupancy):
+  """NerfMLP.grid_average = 'outputs': a Gaussian's density (occupancy: 1 - o averaged, in
+  logs) and colour are the means over its K residual-mode multisamples of what the MLP gives
+  a Gaussian at that point with only the residual's variance; with the features averaged
+  instead they differ."""
+  from internal import grid_encoding
+  rng = np.random.default_rng(0)
+  n, k = 10, 6
+  means = rng.uniform(-0.5, 0.5, size=(n, 3)).astype(np.float32)
+  axes = rng.normal(size=(n, 3, 3)).astype(np.float32)
+  covs = 1e-4 * np.eye(3, dtype=np.float32) + 0.02 * axes @ np.transpose(axes, (0, 2, 1))
+  viewdirs = np.broadcast_to(np.array([0, 0, -1], np.float32), (n, 3))
+  mlp = lambda average: models.MLP(
+      net_depth=1, net_width=16, bottleneck_width=8, net_width_viewdirs=8, encoding='grid',
+      grid_box=((-1.0,) * 3, (1.0,) * 3), grid_num_levels=4, grid_max_resolution=64,
+      grid_log2_table_size=10, grid_multisamples=k, grid_attenuation='residual',
+      grid_average=average, occupancy=occupancy)
+  params = mlp('features').init(jax.random.PRNGKey(0), means, covs, viewdirs)
+  # Tables as a trained model's, not init's +-1e-4 (under which the MLP is nearly linear).
+  params = jax.tree_util.tree_map_with_path(
+      lambda path, x: (rng.normal(size=x.shape).astype(np.float32)
+                       if 'level_' in jax.tree_util.keystr(path) else x), params)
+  # The points, and the variance their levels are attenuated by, as the residual mode makes
+  # them (in the unit cube: the box [-1, 1]^3 halves lengths); a one-point isotropic MLP with
+  # the same parameters reads a point with that variance alone.
+  unit_covs = covs / 4
+  residual = np.asarray(grid_encoding.harmonic_variance(unit_covs))
+  spread = unit_covs - residual[:, None, None] * np.eye(3, dtype=np.float32)
+  points = 2 * np.asarray(grid_encoding.multisample((means + 1) / 2, spread,
+                                                    grid_encoding.spread_offsets(k))) - 1
+  variance = residual + (np.trace(spread, axis1=1, axis2=2)
+                         * grid_encoding.spacing_variance_fraction(k))
+  point_covs = np.repeat(4 * variance, k)[:, None, None] * np.eye(3, dtype=np.float32)
+  one_point = mlp('features').clone(grid_multisamples=1, grid_attenuation='isotropic')
+  density_k, rgb_k = one_point.apply(params, points.reshape(-1, 3), point_covs,
+                                     np.repeat(viewdirs, k, axis=0))
+  density_k, rgb_k = np.asarray(density_k).reshape(n, k), np.asarray(rgb_k).reshape(n, k, 3)
+  expected = (np.log(np.mean(np.exp(density_k), 1)) if occupancy else density_k.mean(1))
+  density, rgb = mlp('outputs').apply(params, means, covs, viewdirs)
+  np.testing.assert_allclose(density, expected, rtol=1e-4, atol=1e-6)
+  np.testing.assert_allclose(rgb, rgb_k.mean(1), atol=1e-5)
+  density_f, rgb_f = mlp('features').apply(params, means, covs, viewdirs)
+  assert np.abs(np.asarray(rgb_f) - np.asarray(rgb)).max() > 1e-4
