@@ -122,9 +122,9 @@ def compositing_orders(model: models.Model, params, lens: filters_lib.LensFilter
     sums = parts if sums is None else jax.tree_util.tree_map(jnp.add, sums, parts)
   mean = jax.tree_util.tree_map(lambda x: x / num_lens_rays, sums)
   background = image.srgb_to_linear(jnp.array(model.background))
-  composite = lambda rgb: render.volumetric_rendering(
-      rgb, render.compute_occupancy_weights(jnp.log(mean['transparency'])), tdist,
-      background)['rgb']
+  beam_weights = render.compute_occupancy_weights(jnp.log(mean['transparency']))
+  composite = lambda rgb: render.volumetric_rendering(rgb, beam_weights, tdist,
+                                                      background)['rgb']
   weighted = jnp.where(mean['weight'][..., None] > 1e-8,
                        mean['weighted_rgb'] / jnp.maximum(mean['weight'][..., None], 1e-8),
                        mean['rgb'])
@@ -173,11 +173,10 @@ def write_table(path: str, summary: dict) -> None:
            'beam weighted vs per ray |',
            '|---|---:|---:|---:|---:|---:|---:|---:|---:|']
   for r in summary['rows']:
-    p, v = r['psnr'], r['psnr_vs_per_ray']
-    lines.append(f'| {r["setting"]} | {r["blur_px"]:.1f} | {p["one_evaluation"]:.2f} | '
-                 f'{p["per_ray"]:.2f} | {p["beam_mean_colour"]:.2f} | '
-                 f'{p["beam_weighted_colour"]:.2f} | {v["one_evaluation"]:.2f} | '
-                 f'{v["beam_mean_colour"]:.2f} | {v["beam_weighted_colour"]:.2f} |')
+    scores = ([r['psnr'][k] for k in ('one_evaluation',) + RENDERS]
+              + [r['psnr_vs_per_ray'][k] for k in ('one_evaluation',) + RENDERS[1:]])
+    lines.append(blur_quality.table_row([r['setting'], f'{r["blur_px"]:.1f}']
+                                        + [f'{x:.2f}' for x in scores]))
   cli.write_text_atomic(path, '\n'.join(lines) + '\n')
 
 

@@ -61,9 +61,9 @@ class Config:
     blur_target: what a blurred training ray x∘v is fitted to. 'pixel': the unperturbed
       training pixel gt(x), the filtered loss of DESIGN.md section 2 (its expectation over the
       kernel is the blurred photo). 'sharp_monte_carlo': the model's own sharp render averaged
-      over `blur_target_samples` kernel draws around x∘v, without gradient (a teacher with the
-      same expectation through the sharp field, and less spread than one pixel); sharp rays
-      keep their pixel. An experiment on the one-evaluation deficit (README); 'pixel' traces no
+      over `blur_target_samples` kernel draws around x∘v, without gradient (a teacher whose
+      mean is the model's own sharp field's blur, not the photos', with less spread than one
+      pixel); sharp rays keep their pixel. An experiment on the one-evaluation deficit (README); 'pixel' traces no
       teacher.
     blur_target_samples: kernel draws of the 'sharp_monte_carlo' target, each a full render.
     seed: seeds parameter init, ray batches and jitter (the same seed repeats a run exactly).

@@ -233,8 +233,7 @@ def sharp_monte_carlo_target(params, model: models.Model, num_samples: int, rng:
                   sharp_kernel_sample(model, kernel_filters, jax.random.fold_in(rng, 2 * k + 1),
                                       rays), train_frac)[-1]['rgb']
       for k in range(num_samples)]
-  teacher = jax.lax.stop_gradient(sum(renders) / num_samples)
-  return jnp.where(sharp[:, None], pixels, teacher)
+  return jnp.where(sharp[:, None], pixels, sum(renders) / num_samples)
 
 
 def make_train_step(model: models.Model, config: configs.Config, mesh: Mesh):

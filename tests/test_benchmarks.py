@@ -167,6 +167,13 @@ def test_compositing_orders_agree_without_an_aperture_and_part_with_one():
   blurred = renders(0.5)
   assert np.abs(blurred['beam_mean_colour'] - blurred['per_ray']).max() > 1e-3
   assert np.abs(blurred['per_ray'] - sharp['per_ray']).max() > 1e-3
+  # One lens ray is its own beam: the beam's transparency and colours, composited, are that
+  # ray's render, off the chief ray too.
+  one = {k: np.asarray(v) for k, v in compositing_order.compositing_orders(
+      model, params, lens, 1, 32, with_aperture(0.5)).items()}
+  assert np.abs(one['per_ray'] - sharp['per_ray']).max() > 1e-3
+  for name in ('beam_mean_colour', 'beam_weighted_colour'):
+    np.testing.assert_allclose(one[name], one['per_ray'], atol=1e-5)
 
 
 def test_program_digest_tells_the_same_computation_from_another():
