@@ -95,7 +95,7 @@ def main(argv: list[str]) -> None:
                   if config.view_sampling == 'balanced' else None)
   batcher = train_utils.RayBatcher(train_split, config.batch_size, config.seed, mesh,
                                    view_weights)
-  train_step = train_utils.make_train_step(model, config, mesh)
+  train_step = train_utils.TrainStep(model, config, mesh)
   progress = tqdm.tqdm(total=config.max_steps, initial=start_step, desc='train',
                        dynamic_ncols=True, disable=None if primary else True)
   interval_start, interval_stats = time.perf_counter(), []

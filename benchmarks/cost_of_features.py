@@ -89,6 +89,18 @@ def costs_of(jitted, *args) -> dict[str, float | str | None]:
   return costs
 
 
+def step_costs(step_fn: train_utils.TrainStep, state: train_utils.TrainState,
+               batch: train_utils.Batch) -> dict[str, float | str | None]:
+  """costs_of a train step's two programs (its rays drawn, its update) added; 'graph' digests
+  both graphs."""
+  draw = costs_of(step_fn.draw, state.step, batch.rays)
+  update = costs_of(step_fn.update, state, batch, step_fn.draw(state.step, batch.rays))
+  costs = {cost: None if draw[cost] is None or update[cost] is None else draw[cost] + update[cost]
+           for cost in COSTS}
+  costs['graph'] = hashlib.sha256((draw['graph'] + update['graph']).encode()).hexdigest()
+  return costs
+
+
 def build(name: str, gin_configs: list[str], bindings: list[str], batch_size: int | None = None,
           with_costs: bool = True) -> Variant:
   config = configs.load_config(gin_configs, bindings)
@@ -101,7 +113,7 @@ def build(name: str, gin_configs: list[str], bindings: list[str], batch_size: in
   state = train_utils.create_train_state(model, config, mesh)
   train_utils.clear_compiled_renders()  # Each build its own executable, as its step has.
   render_fn = train_utils.make_render_fn(model, state.params)
-  step_fn = train_utils.make_train_step(model, config, mesh)
+  step_fn = train_utils.TrainStep(model, config, mesh)
   batcher = train_utils.RayBatcher(train, config.batch_size, config.seed, mesh)
   variant = Variant(name, config, model, render_fn, step_fn, state, batcher, test.rays(0))
   first_chunk = jax.tree_util.tree_map(
@@ -110,7 +122,7 @@ def build(name: str, gin_configs: list[str], bindings: list[str], batch_size: in
   if with_costs:
     variant.costs = {'render': costs_of(train_utils.compiled_render(model), state.params,
                                         first_chunk),
-                     'step': costs_of(step_fn, state, batcher(0))}
+                     'step': step_costs(step_fn, state, batcher(0))}
   render_seconds(variant)  # Compile both before any timing.
   step_n(variant, 1)
   return variant

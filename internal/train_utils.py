@@ -195,16 +195,48 @@ def data_loss(config: configs.Config, rendered: jax.Array, target: jax.Array) ->
   return losses.rgb_loss(rendered, target, config.data_loss_space)
 
 
+@flax.struct.dataclass
+class TrainingRays:
+  """The rays one training step renders, drawn from its key before its update program.
+
+  rays: x∘v, the batch's rays moved by the filters' kernels and carrying their parameters.
+  teacher_rays: for Config.blur_target = 'sharp_monte_carlo', `blur_target_samples` sets of
+    sharp rays (no filter parameters), each one kernel draw around `rays`; else None.
+  """
+  rays: camera_utils.Rays
+  teacher_rays: tuple[camera_utils.Rays, ...] | None
+
+
+def step_key(config: configs.Config, step: jax.Array) -> jax.Array:
+  """The random key of training step `step` (its kernel draws, then its render's samples)."""
+  return jax.random.fold_in(jax.random.PRNGKey(config.seed), step)
+
+
+def draw_training_rays(model: models.Model, config: configs.Config, rng: jax.Array,
+                       batch_rays: camera_utils.Rays) -> TrainingRays:
+  """The step's rays from its key `rng`: the kernel draws x∘v and, with the teacher target,
+  the sharp kernel draws around them (teacher_kernel_rays)."""
+  key_kernel, _ = jax.random.split(rng)
+  rays = apply_filter_kernels(model, key_kernel, batch_rays, config.all_sharp_fraction)
+  teacher_rays = None
+  if config.blur_target == 'sharp_monte_carlo':
+    teacher_rays = teacher_kernel_rays(model, config.blur_target_samples,
+                                       jax.random.fold_in(rng, 1), rays)
+  return TrainingRays(rays=rays, teacher_rays=teacher_rays)
+
+
 def compute_loss(params, model: models.Model, config: configs.Config, batch: Batch,
-                 rng: jax.Array, train_frac: jax.Array) -> tuple[jax.Array, dict[str, jax.Array]]:
-  """The total training loss and its parts, on the batch's rays moved by the filters' kernels."""
-  key_kernel, key_render = jax.random.split(rng)
-  rays = apply_filter_kernels(model, key_kernel, batch.rays, config.all_sharp_fraction)
+                 drawn: TrainingRays, rng: jax.Array, train_frac: jax.Array
+                 ) -> tuple[jax.Array, dict[str, jax.Array]]:
+  """The total training loss and its parts, rendering the rays `drawn` from the step's key
+  `rng` (draw_training_rays) against the batch's pixels."""
+  _, key_render = jax.random.split(rng)
+  rays = drawn.rays
   renderings = model.apply({'params': params}, key_render, rays, train_frac)
   target = batch.rgb
-  if config.blur_target == 'sharp_monte_carlo':
-    target = sharp_monte_carlo_target(params, model, config.blur_target_samples,
-                                      jax.random.fold_in(rng, 1), rays, batch.rgb, train_frac)
+  if drawn.teacher_rays is not None:
+    target = sharp_monte_carlo_target(params, model, jax.random.fold_in(rng, 1), rays,
+                                      drawn.teacher_rays, batch.rgb, train_frac)
   data = data_loss(config, renderings[-1]['rgb'], target)
   interlevel = losses.interlevel_loss(renderings)
   distortion = losses.distortion_loss(
@@ -217,54 +249,80 @@ def compute_loss(params, model: models.Model, config: configs.Config, batch: Bat
                 'distortion_loss': distortion, 'psnr': image.mse_to_psnr(srgb_mse)}
 
 
-def sharp_monte_carlo_target(params, model: models.Model, num_samples: int, rng: jax.Array,
-                             rays: camera_utils.Rays, pixels: jax.Array, train_frac: jax.Array
-                             ) -> jax.Array:
-  """[R, 3] the 'sharp_monte_carlo' blur target (Config.blur_target): for each blurred ray of
-  `rays` (x∘v, carrying its filters' parameters), the mean of `num_samples` sharp renders of
-  the model at kernel draws around it, with no gradient; sharp rays keep `pixels` [R, 3]."""
-  sharp = sharp_rays(model, rays)
-  if sharp is None:  # No filter carries parameters: nothing is blurred.
-    return pixels
+def teacher_kernel_rays(model: models.Model, num_samples: int, rng: jax.Array,
+                        rays: camera_utils.Rays) -> tuple[camera_utils.Rays, ...] | None:
+  """`num_samples` sets of sharp rays, each one draw of every kernel whose parameters `rays`
+  carry (sharp_kernel_sample), for the 'sharp_monte_carlo' target; None when no filter
+  carries parameters (nothing is blurred)."""
   kernel_filters = tuple(f for f in model.filters if getattr(rays, f.field) is not None)
+  if not kernel_filters:
+    return None
+  return tuple(sharp_kernel_sample(model, kernel_filters, jax.random.fold_in(rng, 2 * k + 1),
+                                   rays) for k in range(num_samples))
+
+
+def sharp_monte_carlo_target(params, model: models.Model, rng: jax.Array,
+                             rays: camera_utils.Rays, teacher_rays: tuple[camera_utils.Rays, ...],
+                             pixels: jax.Array, train_frac: jax.Array) -> jax.Array:
+  """[R, 3] the 'sharp_monte_carlo' blur target (Config.blur_target): for each blurred ray of
+  `rays` (x∘v, carrying its filters' parameters), the mean of the model's sharp renders of
+  `teacher_rays` (teacher_kernel_rays, drawn with the same `rng`), with no gradient; sharp rays
+  keep `pixels` [R, 3]."""
   frozen = jax.lax.stop_gradient(params)
-  renders = [
-      model.apply({'params': frozen}, jax.random.fold_in(rng, 2 * k),
-                  sharp_kernel_sample(model, kernel_filters, jax.random.fold_in(rng, 2 * k + 1),
-                                      rays), train_frac)[-1]['rgb']
-      for k in range(num_samples)]
-  return jnp.where(sharp[:, None], pixels, sum(renders) / num_samples)
+  renders = [model.apply({'params': frozen}, jax.random.fold_in(rng, 2 * k), moved,
+                         train_frac)[-1]['rgb'] for k, moved in enumerate(teacher_rays)]
+  mean = sum(renders) / len(renders)
+  return jnp.where(sharp_rays(model, rays)[:, None], pixels, mean)
 
 
-def make_train_step(model: models.Model, config: configs.Config, mesh: Mesh):
-  """The jitted step (state, batch) -> (state, stats).
+class TrainStep:
+  """The train step (state, batch) -> (state, stats), as two jitted programs: `draw` (step,
+  batch rays) -> TrainingRays, then `update` (state, batch, TrainingRays) -> (state, stats),
+  which donates the state.
+
+  Two programs, not one: in one, XLA on CPU rendered the rays it had computed itself slower
+  than rays given it as input (an optimization barrier between did not help), as the Monte
+  Carlo render found (_compiled_sharp_perturbation). configs/dof_grid.gin's train.py, one
+  program against two, alternating 100 s runs, 2 rounds: 15.44 / 17.51 against 17.96 / 21.89
+  steps/s; with the 'sharp_monte_carlo' target's 4 renders 2.95 / 3.27 against 7.27 / 8.71.
 
   A step whose loss or gradients are not finite leaves parameters and optimiser state as they
   were and counts itself in `skipped_steps`.
   """
-  replicated = NamedSharding(mesh, PartitionSpec())
 
-  def step_fn(state: TrainState, batch: Batch) -> tuple[TrainState, dict[str, jax.Array]]:
-    optimizer = create_optimizer(config, state.params)  # Its groups follow the param tree.
-    rng = jax.random.fold_in(jax.random.PRNGKey(config.seed), state.step)
-    train_frac = state.step / config.max_steps
-    grad_fn = jax.value_and_grad(compute_loss, has_aux=True)
-    (loss, stats), grads = grad_fn(state.params, model, config, batch, rng, train_frac)
-    updates, new_opt_state = optimizer.update(grads, state.opt_state, state.params)
-    new_params = optax.apply_updates(state.params, updates)
-    finite = jnp.isfinite(loss) & _all_finite(grads)
-    keep = lambda new, old: jax.tree_util.tree_map(lambda n, o: jnp.where(finite, n, o), new, old)
-    new_state = TrainState(
-        step=state.step + 1,
-        params=keep(new_params, state.params),
-        opt_state=keep(new_opt_state, state.opt_state),
-        skipped_steps=state.skipped_steps + (~finite).astype(jnp.int32))
-    stats = dict(stats, grad_norm=optax.global_norm(grads),
-                 learning_rate=learning_rate_schedule(config)(state.step),
-                 finite=finite)
-    return new_state, stats
+  def __init__(self, model: models.Model, config: configs.Config, mesh: Mesh):
+    replicated = NamedSharding(mesh, PartitionSpec())
 
-  return jax.jit(step_fn, out_shardings=(replicated, replicated), donate_argnums=(0,))
+    def draw(step: jax.Array, batch_rays: camera_utils.Rays) -> TrainingRays:
+      return draw_training_rays(model, config, step_key(config, step), batch_rays)
+
+    def update(state: TrainState, batch: Batch, drawn: TrainingRays
+               ) -> tuple[TrainState, dict[str, jax.Array]]:
+      optimizer = create_optimizer(config, state.params)  # Its groups follow the param tree.
+      train_frac = state.step / config.max_steps
+      grad_fn = jax.value_and_grad(compute_loss, has_aux=True)
+      (loss, stats), grads = grad_fn(state.params, model, config, batch, drawn,
+                                     step_key(config, state.step), train_frac)
+      updates, new_opt_state = optimizer.update(grads, state.opt_state, state.params)
+      new_params = optax.apply_updates(state.params, updates)
+      finite = jnp.isfinite(loss) & _all_finite(grads)
+      keep = lambda new, old: jax.tree_util.tree_map(lambda n, o: jnp.where(finite, n, o),
+                                                     new, old)
+      new_state = TrainState(
+          step=state.step + 1,
+          params=keep(new_params, state.params),
+          opt_state=keep(new_opt_state, state.opt_state),
+          skipped_steps=state.skipped_steps + (~finite).astype(jnp.int32))
+      stats = dict(stats, grad_norm=optax.global_norm(grads),
+                   learning_rate=learning_rate_schedule(config)(state.step),
+                   finite=finite)
+      return new_state, stats
+
+    self.draw = jax.jit(draw)
+    self.update = jax.jit(update, out_shardings=(replicated, replicated), donate_argnums=(0,))
+
+  def __call__(self, state: TrainState, batch: Batch) -> tuple[TrainState, dict[str, jax.Array]]:
+    return self.update(state, batch, self.draw(state.step, batch.rays))
 
 
 def make_render_fn(model: models.Model, params) -> Callable[[camera_utils.Rays], dict]:

@@ -370,7 +370,7 @@ def test_grid_model_trains_with_its_own_table_learning_rate_and_a_fixed_box(blen
     model = train_utils.construct_model(config, split)
     state = train_utils.create_train_state(model, config, mesh)
     before = jax.device_get(state.params)
-    step = train_utils.make_train_step(model, config, mesh)
+    step = train_utils.TrainStep(model, config, mesh)
     batcher = train_utils.RayBatcher(split, config.batch_size, 0, mesh)
     for i in range(2):  # The schedule starts at 0: the second step is the first move.
       state, stats = step(state, batcher(i))

@@ -54,7 +54,7 @@ def test_shipped_config_traces_a_training_step_and_its_renders(config_file, make
   mesh = train_utils.make_mesh()
   state = jax.eval_shape(lambda: train_utils.create_train_state(model, config, mesh))
   batch = train_utils.RayBatcher(split, config.batch_size, config.seed, mesh)(0)
-  new_state, stats = jax.eval_shape(train_utils.make_train_step(model, config, mesh), state,
+  new_state, stats = jax.eval_shape(train_utils.TrainStep(model, config, mesh), state,
                                     batch)
   assert stats['loss'].shape == ()
   assert jax.tree_util.tree_structure(new_state) == jax.tree_util.tree_structure(state)
