@@ -92,11 +92,12 @@ def costs_of(jitted, *args) -> dict[str, float | str | None]:
 def step_costs(step_fn: train_utils.TrainStep, state: train_utils.TrainState,
                batch: train_utils.Batch) -> dict[str, float | str | None]:
   """costs_of a train step's two programs (its rays drawn, its update) added; 'graph' digests
-  both graphs."""
+  both graphs. XLA leaves out a cost a program has none of (a plain model's draw program, which
+  moves no ray, reports no FLOPs), so a cost is None only where neither program reports it."""
   draw = costs_of(step_fn.draw, state.step, batch.rays)
   update = costs_of(step_fn.update, state, batch, step_fn.draw(state.step, batch.rays))
-  costs = {cost: None if draw[cost] is None or update[cost] is None else draw[cost] + update[cost]
-           for cost in COSTS}
+  reported = lambda cost: [p[cost] for p in (draw, update) if p[cost] is not None]
+  costs = {cost: sum(reported(cost)) if reported(cost) else None for cost in COSTS}
   costs['graph'] = hashlib.sha256((draw['graph'] + update['graph']).encode()).hexdigest()
   return costs
 

@@ -388,3 +388,33 @@ def test_sample_statistics_takes_the_median_over_rays():
   levels = [{'sdist': sdist, 'weights': weights, 'acc': np.ones(3)}]
   nerf = empty_space.sample_statistics(levels, mass=1.0)['levels'][0]
   assert nerf['concentration_median'] == pytest.approx(2.0)
+
+
+def test_step_costs_count_both_programs_of_the_train_step(blender_scene):
+  """cost_of_features.step_costs over train_utils.TrainStep's two programs: the lens config
+  without its filter traces the plain step (same digest and costs); with it, the step differs
+  and its kernel draws (the draw program) are counted on top of the update."""
+  from internal import datasets
+  from internal import train_utils
+
+  def build(configs_files, bindings=()):
+    config = configs.load_config(configs_files, [f"Config.data_dir = '{blender_scene}'",
+                                                 *bindings])
+    split = datasets.load_split(config.data_dir, 'train', near=2.0, far=6.0)
+    model = train_utils.construct_model(config, split)
+    mesh = train_utils.make_mesh()
+    state = train_utils.create_train_state(model, config, mesh)
+    batch = train_utils.RayBatcher(split, config.batch_size, config.seed, mesh)(0)
+    return train_utils.TrainStep(model, config, mesh), state, batch
+
+  lens_files = ['configs/debug.gin', 'configs/filters/lens.gin']
+  plain = cost_of_features.step_costs(*build(['configs/debug.gin'],
+                                             ["Config.data_loss = 'filtered_mle'"]))
+  not_enabled = cost_of_features.step_costs(*build(lens_files, ['Model.filters = ()']))
+  step, state, batch = build(lens_files)
+  lens = cost_of_features.step_costs(step, state, batch)
+  update = cost_of_features.costs_of(step.update, state, batch,
+                                     step.draw(state.step, batch.rays))
+  assert not_enabled == plain
+  assert lens['graph'] != plain['graph'] and lens['flops'] > plain['flops']
+  assert lens['flops'] > update['flops']
