@@ -173,7 +173,7 @@ class MLP(nn.Module):
     he_dense = lambda width: dense(width, kernel_init=nn.initializers.he_uniform())
     encoded = self._encode(means, covs)
     num_points = 1
-    if encoded.ndim == 3:  # grid_average 'outputs': every multisample through the MLP.
+    if self.encoding == 'grid' and self.grid_average == 'outputs':  # Each multisample apart.
       num_points = encoded.shape[1]
       encoded = encoded.reshape(-1, encoded.shape[-1])
       repeat = lambda a: jnp.repeat(a, num_points, axis=0)

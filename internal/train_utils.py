@@ -196,47 +196,52 @@ def data_loss(config: configs.Config, rendered: jax.Array, target: jax.Array) ->
 
 
 @flax.struct.dataclass
+class TeacherRays:
+  """The 'sharp_monte_carlo' target's rays: `blur_target_samples` sets of sharp rays (no
+  filter parameters), each one draw of every kernel around the blurred rays, and one render
+  key per set."""
+  rays: tuple[camera_utils.Rays, ...]
+  render_keys: tuple[jax.Array, ...]
+
+
+@flax.struct.dataclass
 class TrainingRays:
   """The rays one training step renders, drawn from its key before its update program.
 
   rays: x∘v, the batch's rays moved by the filters' kernels and carrying their parameters.
-  teacher_rays: for Config.blur_target = 'sharp_monte_carlo', `blur_target_samples` sets of
-    sharp rays (no filter parameters), each one kernel draw around `rays`; else None.
+  render_key: the key of their render's samples (jitter, proposal resampling).
+  teacher: for Config.blur_target = 'sharp_monte_carlo', the sharp kernel draws around `rays`
+    and their render keys (TeacherRays); else None.
   """
   rays: camera_utils.Rays
-  teacher_rays: tuple[camera_utils.Rays, ...] | None
-
-
-def step_key(config: configs.Config, step: jax.Array) -> jax.Array:
-  """The random key of training step `step` (its kernel draws, then its render's samples)."""
-  return jax.random.fold_in(jax.random.PRNGKey(config.seed), step)
+  render_key: jax.Array
+  teacher: TeacherRays | None
 
 
 def draw_training_rays(model: models.Model, config: configs.Config, rng: jax.Array,
                        batch_rays: camera_utils.Rays) -> TrainingRays:
-  """The step's rays from its key `rng`: the kernel draws x∘v and, with the teacher target,
-  the sharp kernel draws around them (teacher_kernel_rays)."""
-  key_kernel, _ = jax.random.split(rng)
+  """The step's rays and render keys, all from its key `rng`: the kernel draws x∘v and, with
+  the teacher target, the sharp kernel draws around them (teacher_kernel_rays)."""
+  key_kernel, key_render = jax.random.split(rng)
   rays = apply_filter_kernels(model, key_kernel, batch_rays, config.all_sharp_fraction)
-  teacher_rays = None
+  teacher = None
   if config.blur_target == 'sharp_monte_carlo':
-    teacher_rays = teacher_kernel_rays(model, config.blur_target_samples,
-                                       jax.random.fold_in(rng, 1), rays)
-  return TrainingRays(rays=rays, teacher_rays=teacher_rays)
+    teacher = teacher_kernel_rays(model, config.blur_target_samples,
+                                  jax.random.fold_in(rng, 1), rays)
+  return TrainingRays(rays=rays, render_key=key_render, teacher=teacher)
 
 
 def compute_loss(params, model: models.Model, config: configs.Config, batch: Batch,
-                 drawn: TrainingRays, rng: jax.Array, train_frac: jax.Array
+                 drawn: TrainingRays, train_frac: jax.Array
                  ) -> tuple[jax.Array, dict[str, jax.Array]]:
-  """The total training loss and its parts, rendering the rays `drawn` from the step's key
-  `rng` (draw_training_rays) against the batch's pixels."""
-  _, key_render = jax.random.split(rng)
+  """The total training loss and its parts, rendering the step's rays `drawn`
+  (draw_training_rays) against the batch's pixels."""
   rays = drawn.rays
-  renderings = model.apply({'params': params}, key_render, rays, train_frac)
+  renderings = model.apply({'params': params}, drawn.render_key, rays, train_frac)
   target = batch.rgb
-  if drawn.teacher_rays is not None:
-    target = sharp_monte_carlo_target(params, model, jax.random.fold_in(rng, 1), rays,
-                                      drawn.teacher_rays, batch.rgb, train_frac)
+  if drawn.teacher is not None:
+    target = sharp_monte_carlo_target(params, model, rays, drawn.teacher, batch.rgb,
+                                      train_frac)
   data = data_loss(config, renderings[-1]['rgb'], target)
   interlevel = losses.interlevel_loss(renderings)
   distortion = losses.distortion_loss(
@@ -250,27 +255,29 @@ def compute_loss(params, model: models.Model, config: configs.Config, batch: Bat
 
 
 def teacher_kernel_rays(model: models.Model, num_samples: int, rng: jax.Array,
-                        rays: camera_utils.Rays) -> tuple[camera_utils.Rays, ...] | None:
+                        rays: camera_utils.Rays) -> TeacherRays | None:
   """`num_samples` sets of sharp rays, each one draw of every kernel whose parameters `rays`
-  carry (sharp_kernel_sample), for the 'sharp_monte_carlo' target; None when no filter
+  carry (sharp_kernel_sample), and their render keys, all from `rng`; None when no filter
   carries parameters (nothing is blurred)."""
   kernel_filters = tuple(f for f in model.filters if getattr(rays, f.field) is not None)
   if not kernel_filters:
     return None
-  return tuple(sharp_kernel_sample(model, kernel_filters, jax.random.fold_in(rng, 2 * k + 1),
-                                   rays) for k in range(num_samples))
+  return TeacherRays(
+      rays=tuple(sharp_kernel_sample(model, kernel_filters, jax.random.fold_in(rng, 2 * k + 1),
+                                     rays) for k in range(num_samples)),
+      render_keys=tuple(jax.random.fold_in(rng, 2 * k) for k in range(num_samples)))
 
 
-def sharp_monte_carlo_target(params, model: models.Model, rng: jax.Array,
-                             rays: camera_utils.Rays, teacher_rays: tuple[camera_utils.Rays, ...],
-                             pixels: jax.Array, train_frac: jax.Array) -> jax.Array:
+def sharp_monte_carlo_target(params, model: models.Model, rays: camera_utils.Rays,
+                             teacher: TeacherRays, pixels: jax.Array, train_frac: jax.Array
+                             ) -> jax.Array:
   """[R, 3] the 'sharp_monte_carlo' blur target (Config.blur_target): for each blurred ray of
-  `rays` (x∘v, carrying its filters' parameters), the mean of the model's sharp renders of
-  `teacher_rays` (teacher_kernel_rays, drawn with the same `rng`), with no gradient; sharp rays
-  keep `pixels` [R, 3]."""
+  `rays` (x∘v, carrying its filters' parameters), the mean of the model's sharp renders of the
+  `teacher` rays drawn around it (teacher_kernel_rays), with no gradient; sharp rays keep
+  `pixels` [R, 3]."""
   frozen = jax.lax.stop_gradient(params)
-  renders = [model.apply({'params': frozen}, jax.random.fold_in(rng, 2 * k), moved,
-                         train_frac)[-1]['rgb'] for k, moved in enumerate(teacher_rays)]
+  renders = [model.apply({'params': frozen}, key, moved, train_frac)[-1]['rgb']
+             for moved, key in zip(teacher.rays, teacher.render_keys)]
   mean = sum(renders) / len(renders)
   return jnp.where(sharp_rays(model, rays)[:, None], pixels, mean)
 
@@ -294,15 +301,15 @@ class TrainStep:
     replicated = NamedSharding(mesh, PartitionSpec())
 
     def draw(step: jax.Array, batch_rays: camera_utils.Rays) -> TrainingRays:
-      return draw_training_rays(model, config, step_key(config, step), batch_rays)
+      step_key = jax.random.fold_in(jax.random.PRNGKey(config.seed), step)
+      return draw_training_rays(model, config, step_key, batch_rays)
 
     def update(state: TrainState, batch: Batch, drawn: TrainingRays
                ) -> tuple[TrainState, dict[str, jax.Array]]:
       optimizer = create_optimizer(config, state.params)  # Its groups follow the param tree.
       train_frac = state.step / config.max_steps
       grad_fn = jax.value_and_grad(compute_loss, has_aux=True)
-      (loss, stats), grads = grad_fn(state.params, model, config, batch, drawn,
-                                     step_key(config, state.step), train_frac)
+      (loss, stats), grads = grad_fn(state.params, model, config, batch, drawn, train_frac)
       updates, new_opt_state = optimizer.update(grads, state.opt_state, state.params)
       new_params = optax.apply_updates(state.params, updates)
       finite = jnp.isfinite(loss) & _all_finite(grads)

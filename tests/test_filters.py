@@ -195,7 +195,7 @@ def test_sharp_monte_carlo_target_is_the_sharp_models_beam_average_on_blurred_ra
   params = model.init(jax.random.PRNGKey(0), None, rays, 1.0)['params']
   pixels = np.random.default_rng(0).uniform(size=(n, 3)).astype(np.float32)
   target = lambda p, k, key: train_utils.sharp_monte_carlo_target(
-      p, model, key, rays, train_utils.teacher_kernel_rays(model, k, key, rays), pixels, 1.0)
+      p, model, rays, train_utils.teacher_kernel_rays(model, k, key, rays), pixels, 1.0)
   teacher = np.asarray(jax.jit(lambda key: target(params, 64, key))(jax.random.PRNGKey(3)))
   np.testing.assert_array_equal(teacher[:8], pixels[:8])
 
