@@ -111,9 +111,7 @@ def write_plot(path: str, summary: dict) -> None:
   ax.set_ylabel(f'PSNR vs MC {summary["mc"]} (dB)')
   ax.set_title(summary['name'], fontsize=9)
   ax.legend(fontsize=7)
-  fig.tight_layout()
   cli.save_figure_atomic(fig, path)
-  plt.close(fig)
 
 
 if __name__ == '__main__':

@@ -295,7 +295,6 @@ def write_plot(path: str, summary: dict) -> None:
   ax.set_title(f'{summary["name"]} ({summary["machine"]})', fontsize=7)
   ax.grid(alpha=0.3)
   ax.legend(fontsize=5, ncol=2)
-  fig.tight_layout()
   cli.save_figure_atomic(fig, path)
 
 

@@ -195,9 +195,7 @@ def write_plot(path: str, summary: dict) -> None:
     axis.set(ylabel='PSNR (dB)', title=title)
     axis.legend(fontsize=6)
   fig.suptitle(f'{summary["name"]} ({summary["machine"]})', fontsize=8)
-  fig.tight_layout()
   cli.save_figure_atomic(fig, path)
-  plt.close(fig)
 
 
 def write_figure(path: str, summary: dict, panels: list) -> None:
@@ -219,9 +217,7 @@ def write_figure(path: str, summary: dict, panels: list) -> None:
       axis.set_yticks([])
     row[0].set_ylabel(name, fontsize=7)
   fig.suptitle(f'{summary["name"]} ({summary["machine"]})', fontsize=8)
-  fig.tight_layout()
   cli.save_figure_atomic(fig, path)
-  plt.close(fig)
 
 
 if __name__ == '__main__':

@@ -276,9 +276,7 @@ def write_plot(path: str, summary: dict) -> None:
   ax.set_title(f'cost of unused features ({summary["machine"]})', fontsize=8)
   ax.legend(fontsize=7)
   ax.grid(alpha=0.3, axis='y')
-  fig.tight_layout()
   cli.save_figure_atomic(fig, path)
-  plt.close(fig)
 
 
 def within_2_percent(overheads: list[float | None]) -> bool | None:

@@ -184,9 +184,7 @@ def write_figure(path: str, summary: dict, panels: list) -> None:
   for ax, title in zip(axes[0], titles):
     ax.set_title(title, fontsize=6)
   fig.suptitle(f'{summary["name"]} ({summary["machine"]})', fontsize=7)
-  fig.tight_layout()
   cli.save_figure_atomic(fig, path)
-  plt.close(fig)
 
 
 if __name__ == '__main__':

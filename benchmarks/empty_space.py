@@ -171,7 +171,6 @@ def write_plot(path: str, summary: dict) -> None:
   ax.legend(fontsize=7, loc='lower right')
   ax.set_title(f'{summary["name"]}: proposal sampling vs uniform', fontsize=9)
   fig.suptitle(summary['machine'], fontsize=7)
-  fig.tight_layout()
   cli.save_figure_atomic(fig, path)
 
 

@@ -148,7 +148,6 @@ def write_plot(path: str, summary: dict, model_curve: list[dict],
   ax.set_title(f'{summary["name"]} ({summary["machine"]})', fontsize=7)
   ax.grid(alpha=0.3)
   ax.legend(fontsize=6)
-  fig.tight_layout()
   cli.save_figure_atomic(fig, path)
 
 

@@ -204,9 +204,7 @@ def write_plot(path: str, summary: dict) -> None:
   left.legend(fontsize=6)
   right.legend(fontsize=6, ncol=2)
   fig.suptitle(f'{summary["name"]} ({summary["machine"]})', fontsize=8)
-  fig.tight_layout()
   cli.save_figure_atomic(fig, path)
-  plt.close(fig)
 
 
 if __name__ == '__main__':

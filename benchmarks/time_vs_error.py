@@ -330,7 +330,6 @@ def write_plot(path: str, summary: dict) -> None:
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7, loc='lower right')
   fig.suptitle(summary['machine'], fontsize=7)
-  fig.tight_layout()
   cli.save_figure_atomic(fig, path)
 
 

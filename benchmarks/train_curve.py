@@ -80,7 +80,6 @@ def main() -> None:
   ax.set_ylabel('mean test PSNR (dB)')
   ax.set_title(f'{args.name}: {result["machine"]}', fontsize=8)
   ax.grid(alpha=0.3)
-  fig.tight_layout()
   cli.save_figure_atomic(fig, stem + '.png')
 
   lines = [f'# {args.name}: test PSNR against training time', '',

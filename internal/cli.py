@@ -121,10 +121,14 @@ def write_bytes_atomic(path: str, data: bytes) -> None:
 
 
 def save_figure_atomic(fig, path: str) -> None:
-  """Saves a matplotlib figure (format from the path's extension) with `write_bytes_atomic`."""
+  """Lays out a pyplot figure (tight_layout), saves it (format from the path's extension) with
+  `write_bytes_atomic`, and closes it."""
+  import matplotlib.pyplot as plt  # Here, not above: train.py and render.py draw no figures.
+  fig.tight_layout()
   buffer = io.BytesIO()
   fig.savefig(buffer, format=os.path.splitext(path)[1][1:])
   write_bytes_atomic(path, buffer.getvalue())
+  plt.close(fig)  # pyplot holds every figure it made until it is closed.
 
 
 def run(main: Callable[[list[str]], None], argv: list[str]) -> None:

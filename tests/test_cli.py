@@ -241,3 +241,17 @@ def test_bad_part_counts_name_the_flag(text, kernel, message, capsys):
     cli.parse_part_counts(argparse.ArgumentParser(), '--parts', text, kernel)
   assert exit_info.value.code == 2
   assert re.search(message, capsys.readouterr().err)
+
+
+def test_a_saved_figure_is_written_whole_and_closed(tmp_path):
+  import matplotlib
+  matplotlib.use('Agg')
+  import matplotlib.pyplot as plt
+  fig, ax = plt.subplots()
+  ax.plot([0, 1], [1, 0])
+  path = str(tmp_path / 'plot.png')
+  cli.save_figure_atomic(fig, path)
+  with open(path, 'rb') as f:
+    assert f.read(8) == b'\x89PNG\r\n\x1a\n'
+  assert not plt.fignum_exists(fig.number)
+  assert os.listdir(tmp_path) == ['plot.png']  # no temporary file left beside it
