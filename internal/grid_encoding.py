@@ -273,6 +273,33 @@ def spread_offsets(num_points: int) -> np.ndarray:
                    f'got {num_points}')
 
 
+@functools.cache
+def pattern_rotations(copies: int) -> np.ndarray:
+  """[copies, 3, 3] fixed rotations of a multisample pattern: the identity first (the trained
+  pattern), then copies - 1 uniformly random ones (unit quaternions from a seeded normal draw),
+  the same on every call. Computed once per count (a constant of every trace that uses it)."""
+  if copies < 1:
+    raise ValueError(f'copies must be at least 1, got {copies}')
+  q = np.random.default_rng(0).normal(size=(copies - 1, 4))
+  w, x, y, z = (q / np.linalg.norm(q, axis=1, keepdims=True)).T
+  turned = np.stack([
+      np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
+      np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
+      np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1)], -2)
+  rotations = np.concatenate([np.eye(3)[None], turned]).astype(np.float32)
+  rotations.flags.writeable = False  # Shared by every caller of the cache.
+  return rotations
+
+
+def copy_pattern(offsets: np.ndarray, copies: int) -> np.ndarray:
+  """[copies * K, 3]: the offsets [K, 3] under each of `pattern_rotations(copies)`, the
+  unturned pattern first. Each copy has the pattern's mean 0 and second moment I, so their union
+  does too: a finer quadrature of the same Gaussian (copies = 1: the offsets unchanged)."""
+  if copies == 1:
+    return offsets
+  return np.concatenate([offsets @ r.T for r in pattern_rotations(copies)]).astype(offsets.dtype)
+
+
 def spacing_variance_fraction(num_points: int) -> float:
   """1 / (K^2 - 1): the variance of a box as wide as the spacing of K evenly spaced values of
   unit second moment (K = 6: 1/35), the share of a rank-one spread each residual point stands
@@ -327,7 +354,8 @@ def level_weights(cov: jax.Array, resolutions: Sequence[int]) -> jax.Array:
 
 def encode(tables: Sequence[jax.Array], mean: jax.Array, cov: jax.Array,
            resolutions: Sequence[int], num_points: int = 6,
-           attenuation: str = 'isotropic', average: bool = True) -> jax.Array:
+           attenuation: str = 'isotropic', average: bool = True,
+           pattern_copies: int = 1) -> jax.Array:
   """Features of Gaussians pre-filtered by them: w_l * mean_k f_l(mu + L u_k), see the module.
 
   Args:
@@ -341,15 +369,19 @@ def encode(tables: Sequence[jax.Array], mean: jax.Array, cov: jax.Array,
 
     average: False keeps the multisamples apart, each attenuated: [N, K, L * F] (an MLP that
       averages its outputs over them instead of reading their mean feature).
+    pattern_copies: the multisample pattern and `pattern_copies - 1` fixed rotations of it
+      (`copy_pattern`), K * pattern_copies lookups: a finer quadrature of each Gaussian with
+      the same level attenuation (that of K points), for measuring what the K-point pattern's
+      own quadrature error costs a trained model (README). 1: the pattern alone.
 
   Returns:
-    [N, L * F] features, level-major ([N, K, L * F] when not `average`).
+    [N, L * F] features, level-major ([N, K * pattern_copies, L * F] when not `average`).
   """
   if attenuation == 'isotropic':
-    points = multisample(mean, cov, unit_offsets(num_points))            # [N, K, 3]
+    points = multisample(mean, cov, copy_pattern(unit_offsets(num_points), pattern_copies))
     weights = level_weights(cov, resolutions)
   elif attenuation == 'residual':
-    offsets = spread_offsets(num_points)
+    offsets = copy_pattern(spread_offsets(num_points), pattern_copies)
     # The split point is held constant under differentiation: the gradient through h is not
     # needed (covariances carry no trained parameters) and overflows for nearly singular Sigma.
     residual = jax.lax.stop_gradient(harmonic_variance(cov))

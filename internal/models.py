@@ -75,6 +75,7 @@ class GridEncoding(nn.Module):
   num_multisamples: int
   attenuation: str
   average: bool = True
+  pattern_copies: int = 1
   init_scale: float = 1e-4
 
   @nn.compact
@@ -91,7 +92,8 @@ class GridEncoding(nn.Module):
         self.param('box', lambda _: jnp.asarray(self.box, jnp.float32).reshape(2, 3)))
     unit_means, unit_covs = grid_encoding.normalize_to_box(means, covs, box)
     return grid_encoding.encode(tables, unit_means, unit_covs, resolutions,
-                                self.num_multisamples, self.attenuation, self.average)
+                                self.num_multisamples, self.attenuation, self.average,
+                                self.pattern_copies)
 
 
 class MLP(nn.Module):
@@ -109,7 +111,10 @@ class MLP(nn.Module):
   across a long thin Gaussian (a motion streak). `grid_average` ('features' or 'outputs') is
   where the grid's multisamples are averaged: their features before the MLP (Zip-NeRF's), or
   the MLP's density (occupancy) and colour, each multisample through the MLP (K times its
-  FLOPs; an experiment on the one-evaluation deficit, README). `occupancy` (set by the Model)
+  FLOPs; an experiment on the one-evaluation deficit, README). `grid_pattern_copies` > 1 reads
+  the grid at that many fixed rotations of the multisample pattern (`grid_encoding.copy_pattern`:
+  as many times the lookups, the same parameters), a render-time measurement of the pattern's
+  quadrature error. `occupancy` (set by the Model)
   makes the first output log(1 - o) of an occupancy o = sigmoid(raw + density_bias) instead
   of a density.
   """
@@ -136,6 +141,7 @@ class MLP(nn.Module):
   grid_multisamples: int = 6
   grid_attenuation: str = 'isotropic'
   grid_average: str = 'features'
+  grid_pattern_copies: int = 1
   grid_box: tuple | None = None
   num_sample_features: int = 0
   occupancy: bool = False
@@ -239,6 +245,9 @@ class MLP(nn.Module):
       raise errors.FilteredNerfError(
           f'{name}.grid_multisamples: must be one of {grid_encoding.NUM_POINTS}, got '
           f'{self.grid_multisamples}')
+    if self.grid_pattern_copies < 1:
+      raise errors.FilteredNerfError(
+          f'{name}.grid_pattern_copies: must be at least 1, got {self.grid_pattern_copies}')
     if (self.grid_attenuation == 'residual'
         and self.grid_multisamples not in grid_encoding.RESIDUAL_NUM_POINTS):
       raise errors.FilteredNerfError(
@@ -250,7 +259,8 @@ class MLP(nn.Module):
         log2_table_size=self.grid_log2_table_size,
         features_per_level=self.grid_features_per_level,
         num_multisamples=self.grid_multisamples, attenuation=self.grid_attenuation,
-        average=self.grid_average == 'features', name='grid')(means, covs)
+        average=self.grid_average == 'features', pattern_copies=self.grid_pattern_copies,
+        name='grid')(means, covs)
 
 
 class _InputDense(nn.Module):

@@ -22,6 +22,7 @@ import empty_space  # noqa: E402
 import equal_time  # noqa: E402
 import gap_to_monte_carlo  # noqa: E402
 import latest_tables  # noqa: E402
+import pattern_copies  # noqa: E402
 import time_vs_error  # noqa: E402
 from internal import checkpoints  # noqa: E402
 from internal import configs  # noqa: E402
@@ -123,7 +124,8 @@ GAP_RESULTS = sorted(os.path.basename(path)[:-len('.json')]
                                           (equal_time, 'dof_grid_vs_cpu_equal_time'),
                                           (empty_space, 'dof_grid_empty_space'),
                                           (compositing_order,
-                                           'dof_grid_n24_teacher_compositing_4k')]
+                                           'dof_grid_n24_teacher_compositing_4k'),
+                                          (pattern_copies, 'dof_grid_n24_teacher_copies_6k')]
                          + [(gap_to_monte_carlo, name) for name in GAP_RESULTS])
 def test_tables_are_what_their_json_says(module, name, tmp_path):
   """Each committed table (parts columns included: the aperture's for depth of field, the

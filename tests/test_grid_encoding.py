@@ -355,6 +355,14 @@ def test_residual_grid_model_renders_and_bad_attenuations_are_user_errors():
   gin.parse_config("NerfMLP.grid_attenuation = 'residual'\nNerfMLP.grid_multisamples = 4")
   with pytest.raises(errors.FilteredNerfError, match=r'grid_multisamples in \(6, 12\)'):
     init()
+  # Copies of the multisample pattern read the same parameters.
+  gin.parse_config("NerfMLP.grid_multisamples = 6\nNerfMLP.grid_pattern_copies = 3")
+  out = models.Model(num_prop_samples=8, num_nerf_samples=4, grid_box=box).apply(
+      {'params': params}, None, rays, 1.0)[-1]
+  assert np.all(np.isfinite(np.asarray(out['rgb'])))
+  gin.parse_config("NerfMLP.grid_pattern_copies = 0")
+  with pytest.raises(errors.FilteredNerfError, match='NerfMLP.grid_pattern_copies: must be at'):
+    init()
 
 
 def test_grid_model_trains_with_its_own_table_learning_rate_and_a_fixed_box(blender_scene):
@@ -462,6 +470,45 @@ def test_rotated_offsets_keep_the_moments_and_spread_every_axis():
   # Only roughly even, as the module docstring says: the first axis against the 6 evenly spaced
   # values of unit second moment, +-(1, 3, 5) sqrt(3 / 35) = +-0.29, 0.88, 1.46.
   np.testing.assert_allclose(np.sort(np.abs(u[:, 0]))[::2], [0.50, 0.79, 1.46], atol=0.005)
+
+
+def test_pattern_copies_keep_the_moments_and_start_with_the_pattern_itself():
+  rotations = ge.pattern_rotations(5).astype(np.float64)
+  np.testing.assert_allclose(rotations @ np.swapaxes(rotations, 1, 2),
+                             np.broadcast_to(np.eye(3), (5, 3, 3)), atol=1e-6)
+  np.testing.assert_allclose(np.linalg.det(rotations), 1, atol=1e-6)
+  for offsets in (ge.rotated_offsets(), ge.unit_offsets(12)):
+    u = ge.copy_pattern(offsets, 5)
+    assert u.shape == (5 * len(offsets), 3) and u.dtype == offsets.dtype
+    u = u.astype(np.float64)
+    np.testing.assert_array_equal(u[:len(offsets)], offsets)
+    np.testing.assert_allclose(u.mean(0), 0, atol=1e-6)
+    np.testing.assert_allclose(u.T @ u / len(u), np.eye(3), atol=1e-5)
+  assert ge.copy_pattern(ge.rotated_offsets(), 1) is ge.rotated_offsets()
+  with pytest.raises(ValueError, match='at least 1'):
+    ge.pattern_rotations(0)
+
+
+def test_pattern_copies_cut_the_six_points_quadrature_error_under_flat_beams():
+  # Flat Gaussians 2-4 cells wide (a lens beam's disk) on a random level: 6 residual points
+  # alias the level (RMS error 0.10 against the Monte Carlo average's own RMS 0.08); 8 rotated
+  # copies of them, the same attenuation, 0.048.
+  rng = np.random.default_rng(3)
+  resolutions, num = (32,), 40
+  tables = _random_tables(rng, resolutions, 2**15, 1)
+  mean = rng.uniform(0.3, 0.7, size=(num, 3)).astype(np.float32)
+  cov = []
+  for _ in range(num):
+    frame = np.linalg.qr(rng.normal(size=(3, 3)))[0]
+    width = rng.uniform(2, 4) / resolutions[0]
+    cov.append(frame @ np.diag([width**2, width**2, (0.05 / resolutions[0])**2]) @ frame.T)
+  cov = np.asarray(cov, np.float32)
+  mc = _monte_carlo(tables, resolutions, mean, cov, num=1 << 13).reshape(num, -1)
+  rms_error = lambda copies: float(np.sqrt(np.mean(np.square(np.asarray(ge.encode(
+      tables, jnp.asarray(mean), jnp.asarray(cov), resolutions, 6, 'residual',
+      pattern_copies=copies)) - mc))))
+  err = {copies: rms_error(copies) for copies in (1, 8)}
+  assert err[8] < 0.6 * err[1], err
 
 
 def test_twelve_offsets_keep_the_moments_and_space_every_axis_evenly():
