@@ -125,7 +125,9 @@ GAP_RESULTS = sorted(os.path.basename(path)[:-len('.json')]
                                           (empty_space, 'dof_grid_empty_space'),
                                           (compositing_order,
                                            'dof_grid_n24_teacher_compositing_4k'),
-                                          (pattern_copies, 'dof_grid_n24_teacher_copies_6k')]
+                                          (pattern_copies, 'dof_grid_n24_teacher_copies_6k'),
+                                          (pattern_copies,
+                                           'dof_grid_n24_teacher_copies2_copies_6k')]
                          + [(gap_to_monte_carlo, name) for name in GAP_RESULTS])
 def test_tables_are_what_their_json_says(module, name, tmp_path):
   """Each committed table (parts columns included: the aperture's for depth of field, the
