@@ -101,13 +101,13 @@ def main() -> None:
 
 def load_render_fn(args: argparse.Namespace, count: int, split):
   """The one-evaluation render function of the checkpoint with the grid read at `count` pattern
-  copies, its model and step. The binding is read when the model is traced, and
-  `train_utils.compiled_render` keeps one program per model, which a gin binding does not
-  change, so its cache is cleared first: each count gets a program of its own."""
+  copies, its model and step. The binding is read when the model is traced, and the shared
+  render compilations are kept per model, which a gin binding does not change, so they are
+  cleared first: each count gets a program of its own."""
   config = configs.load_config(args.gin_configs, args.gin_bindings
                                + [f'NerfMLP.grid_pattern_copies = {count}'])
   model, params, step = cli.load_trained_model(config, split)
-  train_utils.compiled_render.cache_clear()
+  train_utils.clear_compiled_renders()
   render_fn = train_utils.make_render_fn(model, params)
   models.render_image(render_fn, split.rays(0), config.render_chunk_size)  # Traced now.
   return render_fn, model, step
@@ -126,9 +126,8 @@ def psnr(images: np.ndarray, reference: np.ndarray) -> float:
 def alternating_seconds(renders: dict, rounds: int, chunk_size: int) -> dict:
   """Median seconds of each (render_fn, rays) in `renders` (already compiled), timed in
   `rounds` rounds that visit every entry once, so that a slow spell of the machine hits all.
-  Each round starts one entry later: a round's first render ran slower than the rest (2x in
-  a first try); with rounds <= entries each entry is first at most once, which the median of
-  3 or more rounds leaves out."""
+  Each round starts one entry later, so that no entry is timed first in every round (in a
+  first try without the shift, the entry timed first read about 2x its like)."""
   seconds = {key: [] for key in renders}
   keys = list(renders)
   for round_index in range(rounds):

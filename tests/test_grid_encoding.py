@@ -341,11 +341,13 @@ def test_residual_grid_model_renders_and_bad_attenuations_are_user_errors():
   rays = synthetic_rays(5)
   init = lambda: models.Model(num_prop_samples=8, num_nerf_samples=4, grid_box=box).init(
       jax.random.PRNGKey(0), None, rays, 1.0)['params']
+  render = lambda params: np.asarray(models.Model(
+      num_prop_samples=8, num_nerf_samples=4, grid_box=box).apply(
+          {'params': params}, None, rays, 1.0)[-1]['rgb'])
   gin.parse_config("NerfMLP.grid_attenuation = 'residual'")
   params = init()  # Same parameters as the isotropic model: only the encoding's reading differs.
-  out = models.Model(num_prop_samples=8, num_nerf_samples=4, grid_box=box).apply(
-      {'params': params}, None, rays, 1.0)[-1]
-  assert np.all(np.isfinite(np.asarray(out['rgb'])))
+  one_copy = render(params)
+  assert np.all(np.isfinite(one_copy))
   gin.parse_config("NerfMLP.grid_attenuation = 'anisotropic'")
   with pytest.raises(errors.FilteredNerfError, match='NerfMLP.grid_attenuation'):
     init()
@@ -355,11 +357,12 @@ def test_residual_grid_model_renders_and_bad_attenuations_are_user_errors():
   gin.parse_config("NerfMLP.grid_attenuation = 'residual'\nNerfMLP.grid_multisamples = 4")
   with pytest.raises(errors.FilteredNerfError, match=r'grid_multisamples in \(6, 12\)'):
     init()
-  # Copies of the multisample pattern read the same parameters.
-  gin.parse_config("NerfMLP.grid_multisamples = 6\nNerfMLP.grid_pattern_copies = 3")
-  out = models.Model(num_prop_samples=8, num_nerf_samples=4, grid_box=box).apply(
-      {'params': params}, None, rays, 1.0)[-1]
-  assert np.all(np.isfinite(np.asarray(out['rgb'])))
+  # Copies of the multisample pattern read the same parameters, and reach the encoding.
+  gin.parse_config("NerfMLP.grid_attenuation = 'residual'\nNerfMLP.grid_multisamples = 6\n"
+                   "NerfMLP.grid_pattern_copies = 3")
+  three_copies = render(params)
+  assert np.all(np.isfinite(three_copies))
+  assert not np.allclose(three_copies, one_copy, rtol=0, atol=1e-7)
   gin.parse_config("NerfMLP.grid_pattern_copies = 0")
   with pytest.raises(errors.FilteredNerfError, match='NerfMLP.grid_pattern_copies: must be at'):
     init()
