@@ -25,7 +25,6 @@ import blur_quality
 import render as render_command
 from internal import cli
 from internal import configs
-from internal import datasets
 from internal import evaluation
 from internal import models
 from internal import train_utils
@@ -58,8 +57,7 @@ def main() -> None:
   model, params, step = cli.load_trained_model(config, split)
   which = args.filter or ('motion' if any(f.field == 'motion' for f in model.filters) else 'lens')
   kernels = blur_quality.filter_kernels(model, which)
-  kind = blur_quality.ground_truth_kind(kernels)
-  settings = [s for s in datasets.ground_truth_settings(config.data_dir) if s['kind'] == kind]
+  settings = blur_quality.settings_of_kernels(kernels, '', config.data_dir)
   ours_fn = train_utils.make_render_fn(model, params)
   mc_fn = train_utils.make_monte_carlo_render_fn(model, params, kernels, args.mc, seed=1)
   chunk = config.render_chunk_size

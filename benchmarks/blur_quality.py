@@ -77,10 +77,7 @@ def main() -> None:
   split = cli.load_split(config, 'test')
   model, params, step = cli.load_trained_model(config, split)
   kernels = filter_kernels(model, args.filter)
-  kind = ground_truth_kind(kernels)
-  settings = select_settings(
-      [s for s in datasets.ground_truth_settings(config.data_dir) if s['kind'] == kind],
-      args.settings, config.data_dir)
+  settings = settings_of_kernels(kernels, args.settings, config.data_dir)
   chunk = config.render_chunk_size
   base_views = [split.rays(i) for i in range(len(split.names))]
   sharp_fn = train_utils.make_render_fn(model, params)
@@ -136,6 +133,18 @@ def main() -> None:
   frames, labels = zip(*[tile for row in figure_rows for tile in row])
   render_command.write_png(stem + '_views.png', render_command.contact_sheet(
       list(frames), list(labels), columns=len(figure_rows[0])))
+
+
+def settings_of_kernels(kernels: tuple, names: str, data_dir: str) -> list[dict]:
+  """The scene's ground-truth settings that render the kernels' blur (`ground_truth_kind`),
+  those named in `names` only (comma-separated; '' keeps all), in the scene's order; exits
+  naming the scene's directory and the kind when it has none."""
+  kind = ground_truth_kind(kernels)
+  settings = select_settings(
+      [s for s in datasets.ground_truth_settings(data_dir) if s['kind'] == kind], names, data_dir)
+  if not settings:
+    raise SystemExit(f'{data_dir}: no ground-truth settings of kind {kind!r}')
+  return settings
 
 
 def select_settings(settings: list[dict], names: str, data_dir: str) -> list[dict]:

@@ -71,10 +71,7 @@ def main() -> None:
   lenses = [f for f in model.filters if isinstance(f, filters_lib.LensFilter)]
   if not lenses or model.nerf_opacity != 'occupancy':
     parser.error('the model needs a LensFilter and Model.nerf_opacity = "occupancy"')
-  settings = blur_quality.select_settings(
-      [s for s in datasets.ground_truth_settings(config.data_dir)
-       if s['kind'] == blur_quality.ground_truth_kind((lenses[0],))],
-      args.settings, config.data_dir)
+  settings = blur_quality.settings_of_kernels((lenses[0],), args.settings, config.data_dir)
   views = min(args.views, len(split.names))
   base_views = [split.rays(i) for i in range(views)]
   one_eval_fn = train_utils.make_render_fn(model, params)

@@ -57,8 +57,7 @@ def main() -> None:
   split = cli.load_split(config, 'test')
   model, params, step = cli.load_trained_model(config, split)
   kernels = blur_quality.filter_kernels(model, args.filter)
-  kind = blur_quality.ground_truth_kind(kernels)
-  settings = [s for s in datasets.ground_truth_settings(config.data_dir) if s['kind'] == kind]
+  settings = blur_quality.settings_of_kernels(kernels, '', config.data_dir)
   chunk = config.render_chunk_size
   num_views = min(args.views, len(split.names))
   ours_fn = train_utils.make_render_fn(model, params)

@@ -35,7 +35,6 @@ import render as render_command
 from internal import checkpoints
 from internal import cli
 from internal import configs
-from internal import datasets
 from internal import evaluation
 from internal import models
 from internal import train_utils
@@ -80,12 +79,7 @@ def main() -> None:
     model, params, _ = cli.load_trained_model(config, split)
     kernels = blur_quality.filter_kernels(model, args.filter)
     if settings is None:
-      kind = blur_quality.ground_truth_kind(kernels)
-      settings = blur_quality.select_settings(
-          [s for s in datasets.ground_truth_settings(config.data_dir) if s['kind'] == kind],
-          args.settings, config.data_dir)
-      if not settings:
-        parser.error(f'{config.data_dir}: no ground-truth settings of kind {kind!r}')
+      settings = blur_quality.settings_of_kernels(kernels, args.settings, config.data_dir)
     step_rows, panels, masks = checkpoint_rows(step, model, params, kernels, settings, split,
                                                config, args, masks)
     rows.extend(step_rows)

@@ -64,12 +64,8 @@ def main() -> None:
   for count in copies:
     render_fn, model, step = load_render_fn(args, count, split)
     if settings is None:
-      kind = blur_quality.ground_truth_kind(blur_quality.filter_kernels(model, args.filter))
-      settings = blur_quality.select_settings(
-          [s for s in datasets.ground_truth_settings(config.data_dir) if s['kind'] == kind],
-          args.settings, config.data_dir)
-      if not settings:
-        parser.error(f'{config.data_dir}: no ground-truth settings of kind {kind!r}')
+      settings = blur_quality.settings_of_kernels(blur_quality.filter_kernels(model, args.filter),
+                                                  args.settings, config.data_dir)
     sharp = render_views(render_fn, base_views, config)
     row = {'copies': count, 'sharp_psnr': psnr(sharp, sharp_images), 'settings': {}}
     for setting in settings:
@@ -101,13 +97,12 @@ def main() -> None:
 
 def load_render_fn(args: argparse.Namespace, count: int, split):
   """The one-evaluation render function of the checkpoint with the grid read at `count` pattern
-  copies, its model and step. The binding is read when the model is traced, and the shared
-  render compilations are kept per model, which a gin binding does not change, so they are
-  cleared first: each count gets a program of its own."""
+  copies, its model and step. The binding is read when the model is traced; the shared render
+  compilations are kept per model and gin configuration (`train_utils.compiled_render`), so
+  each count gets a program of its own."""
   config = configs.load_config(args.gin_configs, args.gin_bindings
                                + [f'NerfMLP.grid_pattern_copies = {count}'])
   model, params, step = cli.load_trained_model(config, split)
-  train_utils.clear_compiled_renders()
   render_fn = train_utils.make_render_fn(model, params)
   models.render_image(render_fn, split.rays(0), config.render_chunk_size)  # Traced now.
   return render_fn, model, step

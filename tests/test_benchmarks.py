@@ -4,6 +4,7 @@ the committed tables are what their JSON says."""
 
 import argparse
 import glob
+import json
 import os
 import sys
 import types
@@ -27,6 +28,7 @@ import time_vs_error  # noqa: E402
 from internal import checkpoints  # noqa: E402
 from internal import configs  # noqa: E402
 from internal import errors  # noqa: E402
+from internal import filters  # noqa: E402
 
 
 def test_speedup_interpolates_monte_carlo_in_log_time():
@@ -265,6 +267,26 @@ def test_blur_quality_selects_named_settings_and_names_the_unknown():
                                                                       {'name': 's2'}]
   with pytest.raises(SystemExit, match='s7 not among .* in scene: s0, s1, s2'):
     blur_quality.select_settings(settings, 's0,s7', 'scene')
+
+
+def test_settings_of_kernels_keep_the_kernels_kind_and_exit_naming_a_scene_without_it(tmp_path):
+  os.makedirs(tmp_path / 'gt')
+  scene = [{'name': f'{kind}_{i}', 'kind': kind, 'image_dir': f'gt/{kind}_{i}'}
+           for kind in ('gaussian_aperture', 'motion', 'thinlens_disk') for i in range(2)]
+  with open(tmp_path / 'gt' / 'settings.json', 'w') as f:
+    json.dump({'settings': scene}, f)
+  gaussian, disk = filters.LensFilter(), filters.LensFilter(aperture_shape='disk')
+  names = lambda settings: [s['name'] for s in settings]
+  assert names(blur_quality.settings_of_kernels((gaussian,), '', str(tmp_path))) == [
+      'gaussian_aperture_0', 'gaussian_aperture_1']
+  assert names(blur_quality.settings_of_kernels((filters.MotionFilter(),), 'motion_1',
+                                                str(tmp_path))) == ['motion_1']
+  with pytest.raises(SystemExit, match='motion_0 not among'):
+    blur_quality.settings_of_kernels((disk,), 'motion_0', str(tmp_path))
+  with open(tmp_path / 'gt' / 'settings.json', 'w') as f:
+    json.dump({'settings': scene[:2]}, f)
+  with pytest.raises(SystemExit, match=f"{tmp_path}: no ground-truth settings of kind 'motion'"):
+    blur_quality.settings_of_kernels((filters.MotionFilter(),), '', str(tmp_path))
 
 
 def test_gap_to_monte_carlo_takes_saved_steps_in_order_and_names_the_missing(tmp_path, capsys):

@@ -368,6 +368,25 @@ def test_residual_grid_model_renders_and_bad_attenuations_are_user_errors():
     init()
 
 
+@pytest.mark.usefixtures('grid_mlps')
+def test_a_submodule_binding_changed_in_process_gets_a_render_program_of_its_own():
+  # The shared render compilations are per model; a NerfMLP binding is read when the model is
+  # traced and is no field of the Model, so an equal Model under another binding must not
+  # reuse the first trace (a benchmark sweeping a binding once silently did).
+  box = ((-1.0, -2.0, -3.0), (1.0, 2.0, 3.0))
+  rays = synthetic_rays(5)
+  gin.parse_config("NerfMLP.grid_attenuation = 'residual'")
+  model = models.Model(num_prop_samples=8, num_nerf_samples=4, grid_box=box)
+  params = model.init(jax.random.PRNGKey(0), None, rays, 1.0)['params']
+  renders = {}
+  for copies in (1, 3):
+    gin.parse_config(f'NerfMLP.grid_pattern_copies = {copies}')
+    renders[copies] = np.asarray(train_utils.make_render_fn(model, params)(rays)['rgb'])
+    direct = model.apply({'params': params}, None, rays, 1.0)[-1]['rgb']
+    np.testing.assert_allclose(renders[copies], direct, rtol=0, atol=1e-6)
+  assert not np.allclose(renders[3], renders[1], rtol=0, atol=1e-7)
+
+
 def test_grid_model_trains_with_its_own_table_learning_rate_and_a_fixed_box(blender_scene):
   bindings = [f"Config.data_dir = '{blender_scene}'"] + _GRID_BINDINGS.split('\n')
   bindings = [b for b in bindings if b.strip()]
