@@ -251,7 +251,7 @@ def write_table(path: str, summary: dict) -> None:
   lines = [f'# Run time against error ({summary["machine"]})', '',
            'Mean over the settings listed, test views scored against the ground truth '
            '(8-bit sRGB). Seconds per image: median, compilation excluded. '
-           + (f'"x sharp": the median of each render\'s time over that of the sharp renders '
+           + ('"x sharp": the median of each render\'s time over that of the sharp renders '
               'timed just before and after it (the speedups compare these). '
               if summary.get('time_key') == TIME_KEY else
               'The speedups compare seconds (a run from before the sharp-render yardstick). ')
