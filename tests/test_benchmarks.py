@@ -114,6 +114,9 @@ RESULTS = benchmark_io.RESULTS
 # rather than listed, so a new run's table is checked without editing this file.
 GAP_RESULTS = sorted(os.path.basename(path)[:-len('.json')]
                      for path in glob.glob(os.path.join(RESULTS, '*_gap*.json')))
+# Likewise every pattern_copies result (names ending in _copies_<step>).
+COPIES_RESULTS = sorted(os.path.basename(path)[:-len('.json')]
+                        for path in glob.glob(os.path.join(RESULTS, '*_copies_*.json')))
 
 
 @pytest.mark.parametrize('module, name', [(blur_quality, 'dof_grid_parts_quality'),
@@ -127,14 +130,12 @@ GAP_RESULTS = sorted(os.path.basename(path)[:-len('.json')]
                                           (empty_space, 'dof_grid_empty_space'),
                                           (compositing_order,
                                            'dof_grid_n24_teacher_compositing_4k'),
-                                          (pattern_copies, 'dof_grid_n24_teacher_copies_6k'),
-                                          (pattern_copies,
-                                           'dof_grid_n24_teacher_copies2_copies_6k')]
-                         + [(gap_to_monte_carlo, name) for name in GAP_RESULTS])
+                                          (blur_quality, 'dof_grid_n24_bigA_quality')]
+                         + [(gap_to_monte_carlo, name) for name in GAP_RESULTS]
+                         + [(pattern_copies, name) for name in COPIES_RESULTS])
 def test_tables_are_what_their_json_says(module, name, tmp_path):
   """Each committed table (parts columns included: the aperture's for depth of field, the
   exposure's for motion) is what the table writer makes of the committed JSON beside it."""
-  import json
   with open(os.path.join(RESULTS, name + '.json')) as f:
     summary = json.load(f)
   assert summary['name'] == name  # The file is the run it says it is.
@@ -143,7 +144,7 @@ def test_tables_are_what_their_json_says(module, name, tmp_path):
     committed = f.read()
   written = (tmp_path / 'table.md').read_text()
   assert written == committed
-  if module is blur_quality and name.startswith('dof'):
+  if module is blur_quality and name.startswith('dof') and '_parts' in name:
     assert '| ours, 4 parts | ours, 9 parts |' in written
   if name.startswith('time'):
     assert 'ours, aperture in 4 parts (4 evaluations)' in written
