@@ -87,11 +87,13 @@ class LensFilter(_SceneBoundFilter):
       its pinhole value -1 (`ipe_filters.encode_lens`): the prior's smallest apertures encode
       at -1 + 2 log(1 + alpha/min_angle) / log(1 + max/min), so a min_angle far below the
       prior's smallest alpha puts a jump between A = 0 and every trained A > 0.
-    near, far (from the base class): the focus prior (F uniform in disparity 1/F over
-      [near, far], where blur changes evenly) and the encoding use them.
+    focus_range: (F_min, F_max) of the focus prior, dataset units; None: the scene's [near,
+      far]. F is uniform in disparity 1/F over it (where blur changes evenly).
+    near, far (from the base class): the default focus range; the encoding uses them.
   """
   aperture_shape: str = 'gaussian'
   aperture_range: tuple[float, float] = (0.01, 0.4)
+  focus_range: tuple[float, float] | None = None
   sharp_fraction: float = 0.5
   min_angle: float = ipe_filters.LENS_MIN_ANGLE
   field = 'lens'
@@ -106,6 +108,9 @@ class LensFilter(_SceneBoundFilter):
     if not 0 < self.aperture_range[0] < self.aperture_range[1]:
       raise errors.FilteredNerfError(
           f'LensFilter.aperture_range: need 0 < A_min < A_max, got {self.aperture_range}')
+    if self.focus_range is not None and not 0 < self.focus_range[0] < self.focus_range[1]:
+      raise errors.FilteredNerfError(
+          f'LensFilter.focus_range: need 0 < F_min < F_max, got {self.focus_range}')
     _check_fraction('LensFilter.sharp_fraction', self.sharp_fraction)
     if not 0 < self.min_angle < ipe_filters.LENS_MAX_ANGLE:
       raise errors.FilteredNerfError(f'LensFilter.min_angle: need 0 < min_angle < '
@@ -114,13 +119,20 @@ class LensFilter(_SceneBoundFilter):
   def sample_params(self, rng: jax.Array, rays: Rays) -> Rays:
     key_focus, key_aperture, key_sharp = jax.random.split(rng, 3)
     shape = rays.near.shape
-    disparity = jax.random.uniform(key_focus, shape, minval=1 / self.far, maxval=1 / self.near)
+    nearest, farthest = self.focus_bounds()
+    disparity = jax.random.uniform(key_focus, shape, minval=1 / farthest, maxval=1 / nearest)
     log_a = jax.random.uniform(key_aperture, shape,
                                minval=jnp.log(self.aperture_range[0] * self.world_scale),
                                maxval=jnp.log(self.aperture_range[1] * self.world_scale))
     sharp = jax.random.uniform(key_sharp, shape) < self.sharp_fraction
     aperture = jnp.where(sharp, 0.0, jnp.exp(log_a))
     return rays.replace(lens=jnp.concatenate([1 / disparity, aperture], axis=-1))
+
+  def focus_bounds(self) -> tuple[float, float]:
+    """The focus prior's (F_min, F_max), scene units: `focus_range` scaled, or (near, far)."""
+    if self.focus_range is None:
+      return self.near, self.far
+    return self.focus_range[0] * self.world_scale, self.focus_range[1] * self.world_scale
 
   def identity_params(self, rays: Rays) -> Rays:
     focus = rays.far if rays.lens is None else rays.lens[..., :1]
@@ -150,10 +162,12 @@ class LensFilter(_SceneBoundFilter):
     return np.float32([0.0, -1.0])  # A pinhole has no focus (ipe_filters.encode_lens).
 
   def prior_blur_px(self, focal_px: float) -> tuple[PriorBlur, ...]:
-    """For the prior's smallest and largest aperture, the most blur any focus depth in [near,
-    far] gives any point in it: A f |1/t - 1/F| at t = near, F = far (the Gaussian's std or the
-    disk's radius, pixels of a camera with focal length f = `focal_px`)."""
-    spread = focal_px * (_inverse(self.near) - 1 / self.far)
+    """For the prior's smallest and largest aperture, the most blur any focus depth of the
+    prior gives any point in [near, far]: A f |1/t - 1/F|, at t = near, F = F_max or t = far,
+    F = F_min (the Gaussian's std or the disk's radius, pixels of a camera with focal length
+    f = `focal_px`)."""
+    nearest, farthest = self.focus_bounds()
+    spread = focal_px * max(_inverse(self.near) - 1 / farthest, _inverse(nearest) - 1 / self.far)
     smallest, largest = (a * self.world_scale * spread for a in self.aperture_range)
     return (PriorBlur(f'lens blur ({self.aperture_shape} '
                       f'{"std" if self.aperture_shape == "gaussian" else "radius"})',

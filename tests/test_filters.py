@@ -69,6 +69,23 @@ def test_sampled_training_parameters_follow_the_prior(lens):
   assert abs(np.median(focus) - 2 / (1 / 2.0 + 1 / 6.0)) < 0.05
 
 
+def test_a_focus_range_bounds_the_sampled_focus_and_the_reported_blur():
+  # (2, 3) dataset units at world scale 1.5: F in [3, 4.5] scene units of a [2, 6] scene.
+  lens = filters.LensFilter(aperture_range=(0.02, 0.3), focus_range=(2.0, 3.0)).with_scene(
+      2.0, 6.0, 1.5)
+  assert lens.focus_bounds() == (3.0, 4.5)
+  focus = np.asarray(lens.sample_params(jax.random.PRNGKey(1), _rays(20000)).lens[:, 0])
+  assert focus.min() >= 3.0 * (1 - 1e-5) and focus.max() <= 4.5 * (1 + 1e-5)
+  # Uniform in disparity: the median focus is the harmonic mean of the range's ends.
+  assert abs(np.median(focus) - 2 / (1 / 3.0 + 1 / 4.5)) < 0.03
+  # The most blur of the largest aperture over the scene's depths and the prior's focus
+  # depths, by brute force (here at t = near, F = F_max: 1/2 - 1/4.5, not [near, far]'s 1/3).
+  depth, focus_grid = np.linspace(2.0, 6.0, 401)[:, None], np.linspace(3.0, 4.5, 301)[None]
+  brute = 80.0 * 0.3 * 1.5 * np.abs(1 / depth - 1 / focus_grid).max()
+  (blur,) = lens.prior_blur_px(80.0)
+  assert blur.largest_px == pytest.approx(brute, rel=1e-6)
+
+
 def test_model_without_filters_has_no_conditioning_inputs(lens):
   rays = _rays(4)
   plain = models.Model(num_prop_samples=8, num_nerf_samples=4)
@@ -235,6 +252,8 @@ def test_bad_lens_config_is_a_user_error():
     filters.LensFilter(aperture_shape='hexagon')
   with pytest.raises(errors.FilteredNerfError, match='aperture_range'):
     filters.LensFilter(aperture_range=(0.5, 0.1))
+  with pytest.raises(errors.FilteredNerfError, match=r'LensFilter.focus_range.*\(4.0, 3.0\)'):
+    filters.LensFilter(focus_range=(4.0, 3.0))
   with pytest.raises(errors.FilteredNerfError, match=r'LensFilter.sharp_fraction.*1\.5'):
     filters.LensFilter(sharp_fraction=1.5)
   with pytest.raises(errors.FilteredNerfError, match=r'LensFilter.min_angle.*0\.5'):
