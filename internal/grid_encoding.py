@@ -276,17 +276,18 @@ def spread_offsets(num_points: int) -> np.ndarray:
 @functools.cache
 def pattern_rotations(copies: int) -> np.ndarray:
   """[copies, 3, 3] fixed rotations of a multisample pattern: the identity first (the trained
-  pattern), then copies - 1 uniformly random ones (unit quaternions from a seeded normal draw),
-  the same on every call. Computed once per count (a constant of every trace that uses it)."""
+  pattern), then copies - 1 uniformly random ones (unit quaternions from a seeded normal draw,
+  turned into rotation vectors for `se3_blur.so3_exp`), the same on every call. Computed once
+  per count (a constant of every trace that uses it)."""
   if copies < 1:
     raise ValueError(f'copies must be at least 1, got {copies}')
   q = np.random.default_rng(0).normal(size=(copies - 1, 4))
-  w, x, y, z = (q / np.linalg.norm(q, axis=1, keepdims=True)).T
-  turned = np.stack([
-      np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
-      np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
-      np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1)], -2)
-  rotations = np.concatenate([np.eye(3)[None], turned]).astype(np.float32)
+  q *= np.sign(q[:, :1]) / np.linalg.norm(q, axis=1, keepdims=True)  # Unit, w >= 0.
+  half_angle = np.arccos(np.clip(q[:, 0], -1.0, 1.0))
+  rotvecs = 2 * half_angle[:, None] * q[:, 1:] / np.linalg.norm(q[:, 1:], axis=1, keepdims=True)
+  with jax.ensure_compile_time_eval():  # Concrete even when first called inside a trace.
+    turned = np.asarray(se3_blur.so3_exp(rotvecs.astype(np.float32)))
+  rotations = np.concatenate([np.eye(3, dtype=np.float32)[None], turned]).astype(np.float32)
   rotations.flags.writeable = False  # Shared by every caller of the cache.
   return rotations
 
