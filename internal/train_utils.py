@@ -340,22 +340,27 @@ def make_render_fn(model: models.Model, params) -> Callable[[camera_utils.Rays],
   return functools.partial(compiled_render(model), params)
 
 
+def _cached_per_gin_config(build: Callable) -> Callable:
+  """`build(*args)` (hashable args) cached per args and gin configuration, at most 16 kept (they
+  hold compiled programs); `.cache_clear()` forgets them. The gin configuration is part of the
+  key because the bindings of a model's submodules (e.g. `NerfMLP.grid_pattern_copies`) are
+  read when the model is traced and are no fields of the Model: keyed on the model alone, a
+  binding changed within a process silently reused the first trace."""
+  cache = functools.lru_cache(maxsize=16)(lambda gin_config, *args: build(*args))
+
+  @functools.wraps(build)
+  def cached(*args):
+    return cache(gin.config_str(), *args)
+  cached.cache_clear = cache.cache_clear
+  return cached
+
+
+@_cached_per_gin_config
 def compiled_render(model: models.Model) -> Callable:
   """The jitted (params, rays) -> one-evaluation render of `make_render_fn`, one per model and
   gin configuration (params an argument, not a constant baked into the program): every render
   function of a model, whatever its params, shares the compilation. `.lower(params, rays)`
   gives XLA's view of it (benchmarks/cost_of_features.py)."""
-  return _compiled_render(model, gin.config_str())
-
-
-@functools.lru_cache(maxsize=16)  # Bounds the compiled programs kept.
-def _compiled_render(model: models.Model, gin_config: str) -> Callable:
-  """`compiled_render`'s cache. Keyed on the gin configuration as well as the model: the
-  bindings of the model's submodules (e.g. `NerfMLP.grid_pattern_copies`) are read when the
-  model is traced and are not fields of the Model, so an equal Model under other bindings
-  needs a program of its own (keyed on the model alone, a binding changed within a process
-  silently reused the first trace)."""
-  del gin_config  # Only a key: the trace reads the bindings themselves.
   return jax.jit(functools.partial(_render_once, model))
 
 
@@ -457,26 +462,19 @@ def rays_digest(origins: jax.Array, directions: jax.Array) -> jax.Array:
 
 def clear_compiled_renders() -> None:
   """Forgets the shared compilations of render functions (the next call of each traces anew)."""
-  _compiled_render.cache_clear()
-  _compiled_sharp_perturbation_of.cache_clear()
+  compiled_render.cache_clear()
+  _compiled_sharp_perturbation.cache_clear()
 
 
+@_cached_per_gin_config
 def _compiled_sharp_perturbation(model: models.Model, kernel_filters: tuple) -> Callable:
   """(key, rays) -> the rays moved by one draw of each kernel filter, without the model's
   filter parameters (so they render sharp), jit-compiled once per model, kernel and gin
-  configuration (keyed as `_compiled_render` is, for the same reason).
+  configuration (as `compiled_render` is, for the same reason).
 
   A program apart from the render's: compiled into one program with it, XLA on CPU made each
   depth-of-field sample take 1.38x the render of the same moved rays (timed alternately, 7
   rounds), the perturbation itself taking 1.7 ms of it."""
-  return _compiled_sharp_perturbation_of(model, kernel_filters, gin.config_str())
-
-
-@functools.lru_cache(maxsize=16)  # Bounds the compiled programs kept.
-def _compiled_sharp_perturbation_of(model: models.Model, kernel_filters: tuple,
-                                    gin_config: str) -> Callable:
-  """`_compiled_sharp_perturbation`'s cache."""
-  del gin_config  # Only a key.
   return jax.jit(functools.partial(sharp_kernel_sample, model, kernel_filters))
 
 
