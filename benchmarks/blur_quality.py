@@ -48,13 +48,24 @@ def parts_of(entry: dict) -> dict:
   return entry.get('aperture_parts') or entry.get('exposure_parts') or {}
 
 
-def main() -> None:
-  parser = argparse.ArgumentParser(description=__doc__,
+def blur_parser(description: str) -> argparse.ArgumentParser:
+  """A blur benchmark's parser with the flags they all take: the gin flags, --name (the stem of
+  its results/ files), --filter (which of the model's filters blur: `filter_kernels`) and
+  --settings (`settings_of_kernels`)."""
+  parser = argparse.ArgumentParser(description=description,
                                    formatter_class=argparse.RawDescriptionHelpFormatter)
   cli.add_gin_flags(parser)
   parser.add_argument('--name', required=True)
   parser.add_argument('--filter', choices=['lens', 'motion', 'both'], default='lens',
                       help='both: lens and motion together (a model with both filters)')
+  parser.add_argument('--settings', default='',
+                      help='only these ground-truth settings (comma-separated names; '
+                      'default: all of the filter\'s)')
+  return parser
+
+
+def main() -> None:
+  parser = blur_parser(__doc__)
   parser.add_argument('--mc', default='1,4,16,64,256',
                       help="Monte Carlo rays per pixel ('': skips Monte Carlo)")
   parser.add_argument('--parts', default='',
@@ -63,9 +74,6 @@ def main() -> None:
                       'lens, the Gaussian aperture (4,9)')
   parser.add_argument('--mc_large_views', type=int, default=2,
                       help='views scored for N >= 64 (all views for smaller N)')
-  parser.add_argument('--settings', default='',
-                      help='only these ground-truth settings (comma-separated names; '
-                      'default: all of the filter\'s)')
   parser.add_argument('--ratio_rounds', type=int, default=evaluation.RATIO_ROUNDS,
                       help='alternating rounds of the one-evaluation / sharp time ratio')
   args = parser.parse_args()

@@ -18,7 +18,6 @@ Writes results/<name>.json, .md and .png (first view of each setting: ground tru
 renders, their errors, the edge mask).
 """
 
-import argparse
 import json
 
 import matplotlib
@@ -42,11 +41,7 @@ REGIONS = ('all', 'edge', 'smooth')  # Scored regions, in table order.
 
 
 def main() -> None:
-  parser = argparse.ArgumentParser(description=__doc__,
-                                   formatter_class=argparse.RawDescriptionHelpFormatter)
-  cli.add_gin_flags(parser)
-  parser.add_argument('--name', required=True)
-  parser.add_argument('--filter', choices=['lens', 'motion', 'both'], default='lens')
+  parser = blur_quality.blur_parser(__doc__)
   parser.add_argument('--mc', type=int, default=16, help='Monte Carlo samples per pixel')
   parser.add_argument('--views', type=int, default=4)
   parser.add_argument('--relative_jump', type=float, default=0.12,
@@ -57,7 +52,7 @@ def main() -> None:
   split = cli.load_split(config, 'test')
   model, params, step = cli.load_trained_model(config, split)
   kernels = blur_quality.filter_kernels(model, args.filter)
-  settings = blur_quality.settings_of_kernels(kernels, '', config.data_dir)
+  settings = blur_quality.settings_of_kernels(kernels, args.settings, config.data_dir)
   chunk = config.render_chunk_size
   num_views = min(args.views, len(split.names))
   ours_fn = train_utils.make_render_fn(model, params)

@@ -43,13 +43,7 @@ REGIONS = edge_error.REGIONS
 
 
 def main() -> None:
-  parser = argparse.ArgumentParser(description=__doc__,
-                                   formatter_class=argparse.RawDescriptionHelpFormatter)
-  cli.add_gin_flags(parser)
-  parser.add_argument('--name', required=True)
-  parser.add_argument('--filter', choices=['lens', 'motion', 'both'], default='lens')
-  parser.add_argument('--settings', default='',
-                      help="ground-truth settings, comma-separated (default: all of the filter's)")
+  parser = blur_quality.blur_parser(__doc__)
   parser.add_argument('--steps', default='',
                       help='checkpoint steps, comma-separated (default: every saved one)')
   parser.add_argument('--mc', type=int, default=256, help='Monte Carlo samples per pixel')

@@ -37,13 +37,7 @@ from internal import train_utils
 
 
 def main() -> None:
-  parser = argparse.ArgumentParser(description=__doc__,
-                                   formatter_class=argparse.RawDescriptionHelpFormatter)
-  cli.add_gin_flags(parser)
-  parser.add_argument('--name', required=True)
-  parser.add_argument('--filter', choices=['lens', 'motion', 'both'], default='lens')
-  parser.add_argument('--settings', default='',
-                      help="ground-truth settings, comma-separated (default: all of the filter's)")
+  parser = blur_quality.blur_parser(__doc__)
   parser.add_argument('--copies', default='1,2,4,8',
                       help='pattern copies, comma-separated (1: the trained pattern)')
   parser.add_argument('--views', type=int, default=1, help='test views scored (the first ones)')
