@@ -135,20 +135,9 @@ def _lens_ray_parts(model: models.Model, params, lens: filters_lib.LensFilter, k
   """One lens ray per ray through the sharp NeRF-level field at depths `tdist` [R, S + 1]: its
   composited colour [R, 3], and per depth its transparency 1 - o [R, S], colour [R, S, 3],
   compositing weight [R, S] and weight times colour."""
-  moved = lens.perturb(key, rays)
-  means, covs, _, _ = render.cast_rays(tdist, moved.origins, moved.directions, moved.radii)
-  num_rays, num_samples = means.shape[:2]
-  nerf = models.NerfMLP(grid_box=model.grid_box, occupancy=True,
-                        num_sample_features=models.BLUR_FEATURES if model.blurred_view_density
-                        else 0)
-  # The sharp field: every filter at its identity, no blur features (zeros).
-  conditioning = (np.concatenate([f.identity_features() for f in model.filters])[None]
-                  if model.filter_conditioning else None)
-  viewdirs = jnp.repeat(moved.viewdirs, num_samples, axis=0)
-  log_transparency, rgb = nerf.apply({'params': params['NerfMLP']}, means.reshape(-1, 3),
-                                     covs.reshape(-1, 3, 3), viewdirs, conditioning)
-  log_transparency = log_transparency.reshape(num_rays, num_samples)
-  rgb = rgb.reshape(num_rays, num_samples, 3)
+  sharp = train_utils.sharp_kernel_sample(model, (lens,), key, rays)
+  nerf = functools.partial(models.nerf_level_mlp(model).apply, {'params': params['NerfMLP']})
+  log_transparency, rgb = models.evaluate_intervals(model, nerf, sharp, tdist)
   weights = render.compute_occupancy_weights(log_transparency)
   background = image.srgb_to_linear(jnp.array(model.background))
   composited = render.volumetric_rendering(rgb, weights, tdist, background)['rgb']

@@ -399,14 +399,8 @@ class Model(nn.Module):
       One dict per level, proposal levels first: 'sdist' [R, S+1], 'weights' [R, S]; the last
       level also 'rgb' [R, 3], 'acc' [R], 'depth' [R] (depth along the optical axis).
     """
-    box = CONTRACTED_BOX if self.contract_scene else self.grid_box
-    num_sample_features = BLUR_FEATURES if self.blurred_view_density and self.filters else 0
-    prop_mlp = PropMLP(name='PropMLP', grid_box=box, num_sample_features=num_sample_features)
-    if self.nerf_opacity not in NERF_OPACITIES:
-      raise errors.FilteredNerfError(
-          f'Model.nerf_opacity: {self.nerf_opacity!r} is not one of {NERF_OPACITIES}')
-    nerf_mlp = NerfMLP(name='NerfMLP', grid_box=box, num_sample_features=num_sample_features,
-                       occupancy=self.nerf_opacity == 'occupancy')
+    prop_mlp = PropMLP(name='PropMLP', **_mlp_inputs(self))
+    nerf_mlp = nerf_level_mlp(self, name='NerfMLP')
     t_to_s, s_to_t = stepfun.construct_ray_warps(self.ray_warp, rays.near, rays.far)
     del t_to_s  # Sampling happens in s throughout; only s -> t is needed.
     sdist = jnp.broadcast_to(jnp.array([0.0, 1.0]), rays.near.shape[:-1] + (2,))
@@ -417,7 +411,7 @@ class Model(nn.Module):
       key = None if rng is None else jax.random.fold_in(rng, level)
       sdist = self._resample(key, sdist, logits, level, train_frac)
       tdist = s_to_t(sdist)
-      density, rgb = self._evaluate(prop_mlp if is_prop else nerf_mlp, rays, tdist)
+      density, rgb = evaluate_intervals(self, prop_mlp if is_prop else nerf_mlp, rays, tdist)
       if not is_prop and self.nerf_opacity == 'occupancy':
         weights = render.compute_occupancy_weights(density)  # `density` is log(1 - o) here.
       else:
@@ -441,42 +435,64 @@ class Model(nn.Module):
     new_sdist = stepfun.sample_intervals(key, sdist, logits, num_samples, self.single_jitter)
     return jax.lax.stop_gradient(new_sdist) if self.stop_level_grad else new_sdist
 
-  def _evaluate(self, mlp, rays, tdist):
-    """Density [R, S] and rgb [R, S, 3] (or None) of the Gaussians of the intervals `tdist`."""
-    means, covs, t_mean, t_var = render.cast_rays(tdist, rays.origins, rays.directions,
-                                                  rays.radii)
-    # Filters whose parameters the rays lack are at their identity, known when tracing: no
-    # covariance and no blur features are computed for them (zero, at no cost), and their
-    # conditioning is the constant of their identity.
-    at_identity = lambda f: getattr(rays, f.field) is None
-    blurring = [f for f in self.filters if not at_identity(f)]
-    sample_features = None
-    if blurring:
-      filter_covs = sum(f.covariance(rays, t_mean, t_var, means) for f in blurring)
-      if self.blurred_view_density:  # Inputs b and b * viewdir.
-        sample_features = ScaledRayFeatures(
-            scale=blur_scale(covs, filter_covs, rays.directions).reshape(-1),
-            per_ray=jnp.concatenate([jnp.ones_like(rays.viewdirs[:, :1]), rays.viewdirs], -1))
-      covs = covs + filter_covs
-    if self.contract_scene:
-      means, covs = coord.track_linearize(coord.contract, means, covs)
-    num_rays, num_samples = means.shape[:2]
-    per_sample = lambda x: jnp.broadcast_to(
-        x[:, None, :], (num_rays, num_samples, x.shape[-1])).reshape(num_rays * num_samples, -1)
-    # Without filter conditioning the filters act through their covariances alone.
-    conditioned = self.filters if self.filter_conditioning else ()
-    conditioning = None
-    if conditioned and blurring:
-      conditioning = jnp.concatenate(
-          [jnp.broadcast_to(f.identity_features(), (num_rays, f.num_features)) if at_identity(f)
-           else f.features(rays) for f in conditioned], -1)
-    elif conditioned:  # The same for every ray: one row, which adds to samples like a bias.
-      conditioning = np.concatenate([f.identity_features() for f in conditioned])[None]
-    density, rgb = mlp(means.reshape(-1, 3), covs.reshape(-1, 3, 3), per_sample(rays.viewdirs),
-                       conditioning, sample_features)
-    density = density.reshape(num_rays, num_samples)
-    rgb = None if rgb is None else rgb.reshape(num_rays, num_samples, 3)
-    return density, rgb
+
+def _mlp_inputs(model: Model) -> dict:
+  """What every level's MLP of `model` takes besides its own configuration: the grid's box and
+  the number of per-sample blur features."""
+  box = CONTRACTED_BOX if model.contract_scene else model.grid_box
+  blur_features = BLUR_FEATURES if model.blurred_view_density and model.filters else 0
+  return {'grid_box': box, 'num_sample_features': blur_features}
+
+
+def nerf_level_mlp(model: Model, name: str | None = None) -> NerfMLP:
+  """The NeRF level's MLP of `model`, as the model builds it (name 'NerfMLP' there); unbound, it
+  applies to the trained `params['NerfMLP']`."""
+  if model.nerf_opacity not in NERF_OPACITIES:
+    raise errors.FilteredNerfError(
+        f'Model.nerf_opacity: {model.nerf_opacity!r} is not one of {NERF_OPACITIES}')
+  return NerfMLP(name=name, occupancy=model.nerf_opacity == 'occupancy', **_mlp_inputs(model))
+
+
+def evaluate_intervals(model: Model, mlp: Callable, rays: camera_utils.Rays,
+                       tdist: jax.Array) -> tuple[jax.Array, jax.Array | None]:
+  """One level's field at the Gaussians of the intervals `tdist` [R, S + 1] of `rays` [R]: the
+  filters' covariances, the contraction and the conditioning wired as `model` does, then `mlp`
+  (a level's MLP, bound inside the model or an applied one outside it). Returns density [R, S]
+  (log(1 - o) for an occupancy MLP) and rgb [R, S, 3] (None for a density-only MLP)."""
+  means, covs, t_mean, t_var = render.cast_rays(tdist, rays.origins, rays.directions,
+                                                rays.radii)
+  # Filters whose parameters the rays lack are at their identity, known when tracing: no
+  # covariance and no blur features are computed for them (zero, at no cost), and their
+  # conditioning is the constant of their identity.
+  at_identity = lambda f: getattr(rays, f.field) is None
+  blurring = [f for f in model.filters if not at_identity(f)]
+  sample_features = None
+  if blurring:
+    filter_covs = sum(f.covariance(rays, t_mean, t_var, means) for f in blurring)
+    if model.blurred_view_density:  # Inputs b and b * viewdir.
+      sample_features = ScaledRayFeatures(
+          scale=blur_scale(covs, filter_covs, rays.directions).reshape(-1),
+          per_ray=jnp.concatenate([jnp.ones_like(rays.viewdirs[:, :1]), rays.viewdirs], -1))
+    covs = covs + filter_covs
+  if model.contract_scene:
+    means, covs = coord.track_linearize(coord.contract, means, covs)
+  num_rays, num_samples = means.shape[:2]
+  per_sample = lambda x: jnp.broadcast_to(
+      x[:, None, :], (num_rays, num_samples, x.shape[-1])).reshape(num_rays * num_samples, -1)
+  # Without filter conditioning the filters act through their covariances alone.
+  conditioned = model.filters if model.filter_conditioning else ()
+  conditioning = None
+  if conditioned and blurring:
+    conditioning = jnp.concatenate(
+        [jnp.broadcast_to(f.identity_features(), (num_rays, f.num_features)) if at_identity(f)
+         else f.features(rays) for f in conditioned], -1)
+  elif conditioned:  # The same for every ray: one row, which adds to samples like a bias.
+    conditioning = np.concatenate([f.identity_features() for f in conditioned])[None]
+  density, rgb = mlp(means.reshape(-1, 3), covs.reshape(-1, 3, 3), per_sample(rays.viewdirs),
+                     conditioning, sample_features)
+  density = density.reshape(num_rays, num_samples)
+  rgb = None if rgb is None else rgb.reshape(num_rays, num_samples, 3)
+  return density, rgb
 
 
 def blur_scale(frustum_covs: jax.Array, filter_covs: jax.Array,
