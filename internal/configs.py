@@ -144,9 +144,8 @@ TRAINING_ONLY = (
     'Config.data_loss_space', 'Config.all_sharp_fraction', 'Config.interlevel_loss_mult',
     'Config.distortion_loss_mult', 'Config.distortion_loss_rays', 'Config.blur_target',
     'Config.blur_target_samples', 'Config.seed',
-    'Model.anneal_slope', 'Model.stop_level_grad', 'Model.single_jitter', 'NerfMLP.init_scale',
-    'PropMLP.init_scale', 'LensFilter.aperture_range', 'LensFilter.focus_range',
-    'LensFilter.sharp_fraction',
+    'Model.anneal_slope', 'Model.stop_level_grad', 'Model.single_jitter',
+    'LensFilter.aperture_range', 'LensFilter.focus_range', 'LensFilter.sharp_fraction',
     'MotionFilter.sharp_fraction', 'MotionFilter.magnitude_range')
 # The config a training run writes into its checkpoint_dir (train.py), as gin.config_str().
 SAVED_CONFIG_NAME = 'config.gin'

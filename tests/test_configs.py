@@ -1,9 +1,12 @@
 """Strict gin parsing: unknown or misspelled bindings are errors that name them."""
 
+import dataclasses
+
 import pytest
 
 from internal import configs
 from internal import errors
+from internal import filters
 from internal import models  # noqa: F401  (registers Model, NerfMLP and PropMLP with gin)
 
 
@@ -46,3 +49,31 @@ def test_nonsense_values_are_rejected():
     configs.load_config(['configs/cpu.gin'], ["Config.distortion_loss_rays = 'blurred'"])
   with pytest.raises(errors.FilteredNerfError, match='Config.view_sampling'):
     configs.load_config(['configs/cpu.gin'], ["Config.view_sampling = 'even'"])
+
+
+# The bindings of Config and the filters that change what a trained model renders; the others
+# are sorted into configs.TRAINING_ONLY or configs.RUN_BOOKKEEPING.
+SHAPES_THE_RENDER = {
+    'Config.dataset_format', 'Config.data_dir', 'Config.background', 'Config.factor',
+    'Config.near', 'Config.far', 'Config.normalize_poses', 'LensFilter.aperture_shape',
+    'LensFilter.min_angle', 'MotionFilter.rotation_scale', 'MotionFilter.translation_scale'}
+
+
+def test_every_config_and_filter_binding_is_sorted_once_and_every_listed_one_exists():
+  """TRAINING_ONLY and RUN_BOOKKEEPING are kept by hand (a checkpoint renders under any value of
+  them without a config-change warning): a new Config or filter field must be sorted on purpose,
+  and a misspelt entry would silently ignore nothing."""
+  classes = {c.__name__: c for c in (configs.Config, filters.LensFilter, filters.MotionFilter,
+                                     models.Model)}
+  # A filter's scene (near, far, world_scale) is set from the dataset, never bound.
+  scene_bound = {f.name for f in dataclasses.fields(filters._SceneBoundFilter)}
+  fields = {f'{name}.{f.name}' for name in ('Config', 'LensFilter', 'MotionFilter')
+            for f in dataclasses.fields(classes[name])
+            if name == 'Config' or f.name not in scene_bound}
+  lists = (SHAPES_THE_RENDER, set(configs.TRAINING_ONLY), set(configs.RUN_BOOKKEEPING))
+  assert sum(len(s) for s in lists) == len(set().union(*lists)), 'a binding sorted twice'
+  sorted_fields = {b for b in set().union(*lists) if not b.startswith('Model.')}
+  assert fields == sorted_fields
+  for binding in set().union(*lists):
+    name, field = binding.split('.')
+    assert field in {f.name for f in dataclasses.fields(classes[name])}, binding
