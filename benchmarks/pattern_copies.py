@@ -8,9 +8,10 @@ Renders the first --views test views of each ground-truth setting once per pixel
 trained grid model with its NeRF grid read at `NerfMLP.grid_pattern_copies` = each of --copies
 (the trained K-point pattern and copies - 1 fixed rotations of it: K * copies lookups per
 sample, the same parameters and level attenuation; internal/grid_encoding.copy_pattern), and
-scores each against the ground truth (PSNR of the pooled 8-bit sRGB error). The model is trained
-with copies = 1; a gain at more copies is the part of one evaluation's error that the K points'
-quadrature of each Gaussian makes (aliasing of the levels finer than the points' spacing). Times
+scores each against the ground truth (PSNR of the pooled 8-bit sRGB error). Shipped models are
+trained with copies = 1 (a model trained with more reads the same way); a gain at more copies is
+the part of one evaluation's error that the K points' quadrature of each Gaussian makes
+(aliasing of the levels finer than the points' spacing). Times
 the first view's one-evaluation render at every copies count and the sharp render (copies = 1)
 side by side, in alternating rounds, and reports the median ratio. Writes results/<name>.json,
 .md and .png.
