@@ -7,7 +7,7 @@ import pytest
 from internal import configs
 from internal import errors
 from internal import filters
-from internal import models  # noqa: F401  (registers Model, NerfMLP and PropMLP with gin)
+from internal import models  # Also registers Model, NerfMLP and PropMLP with gin.
 
 
 def test_cpu_config_parses_and_binds_config_fields():
