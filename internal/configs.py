@@ -64,7 +64,7 @@ class Config:
       over `blur_target_samples` kernel draws around x∘v, without gradient (a teacher whose
       mean is the model's own sharp field's blur, not the photos', with less spread than one
       pixel); sharp rays keep their pixel. An experiment on the one-evaluation deficit
-      (README); 'pixel' traces no teacher.
+      (docs/depth_of_field.md); 'pixel' traces no teacher.
     blur_target_samples: kernel draws of the 'sharp_monte_carlo' target, each a full render.
     seed: seeds parameter init, ray batches and jitter (the same seed repeats a run exactly).
     print_every: steps between metrics lines (progress bar, metrics.jsonl).

@@ -59,7 +59,7 @@ roughly even (+-0.50, 0.79, 1.46 on the first axis, where the midpoints of 6 equ
 box a constant-velocity exposure sweeps are +-0.29, 0.88, 1.46; no rotation makes all three
 axes even). Points evenly spaced along the spread's principal axis average such box streaks
 with 0.30-0.58 of this layout's RMS error, but a motion model trained so scored within the
-retraining spread of this one (branch exp/principal-layout; README, "Camera motion blur").
+retraining spread of this one (branch exp/principal-layout; docs/motion_blur.md).
 Levels finer than the points' spacing would show K copies of their detail along a long streak,
 so the level attenuation also covers the variance each point stands for, tr(Sigma - h I) / (K^2 - 1)
 (`spacing_variance_fraction`: a box of the points' spacing, for K evenly spaced values of unit
@@ -373,7 +373,7 @@ def encode(tables: Sequence[jax.Array], mean: jax.Array, cov: jax.Array,
     pattern_copies: the multisample pattern and `pattern_copies - 1` fixed rotations of it
       (`copy_pattern`), K * pattern_copies lookups: a finer quadrature of each Gaussian with
       the same level attenuation (that of K points), for measuring what the K-point pattern's
-      own quadrature error costs a trained model (README). 1: the pattern alone.
+      own quadrature error costs a trained model (docs/depth_of_field.md). 1: the pattern alone.
 
   Returns:
     [N, L * F] features, level-major ([N, K * pattern_copies, L * F] when not `average`).

@@ -111,10 +111,10 @@ class MLP(nn.Module):
   across a long thin Gaussian (a motion streak). `grid_average` ('features' or 'outputs') is
   where the grid's multisamples are averaged: their features before the MLP (Zip-NeRF's), or
   the MLP's density (occupancy) and colour, each multisample through the MLP (K times its
-  FLOPs; an experiment on the one-evaluation deficit, README). `grid_pattern_copies` > 1 reads
-  the grid at that many fixed rotations of the multisample pattern (`grid_encoding.copy_pattern`:
-  as many times the lookups, the same parameters), a render-time measurement of the pattern's
-  quadrature error. `occupancy` (set by the Model)
+  FLOPs; an experiment on the one-evaluation deficit, docs/depth_of_field.md).
+  `grid_pattern_copies` > 1 reads the grid at that many fixed rotations of the multisample
+  pattern (`grid_encoding.copy_pattern`: as many times the lookups, the same parameters), a
+  render-time measurement of the pattern's quadrature error. `occupancy` (set by the Model)
   makes the first output log(1 - o) of an occupancy o = sigmoid(raw + density_bias) instead
   of a density.
   """
