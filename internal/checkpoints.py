@@ -6,7 +6,9 @@ the save is complete. A restore checks it first, so a damaged checkpoint (a file
 truncated or changed since) is reported by name before orbax reads anything: orbax alone misses
 changed bytes, and when a read fails it leaves other reads running that print tracebacks to
 stderr. A step folder without the list (written before it existed, or killed between the save
-and the list) is restored by orbax alone.
+and the list) is restored by orbax alone. For the same reason a restore compares the saved
+arrays' names and shapes (orbax's metadata) with the model's before reading any: a model of
+another architecture is reported with the arrays that differ.
 """
 
 import hashlib
@@ -30,7 +32,9 @@ def open_manager(checkpoint_dir: str, max_to_keep: int) -> ocp.CheckpointManager
     raise ValueError(f'max_to_keep must be at least 1, got {max_to_keep}')
   options = ocp.CheckpointManagerOptions(max_to_keep=max_to_keep, create=True,
                                          enable_async_checkpointing=False)
-  return ocp.CheckpointManager(os.path.abspath(checkpoint_dir), options=options)
+  # The handler named up front, so that the manager can read a step's metadata before a restore.
+  return ocp.CheckpointManager(os.path.abspath(checkpoint_dir), options=options,
+                               item_handlers=ocp.StandardCheckpointHandler())
 
 
 def saved_steps(checkpoint_dir: str) -> list[int]:
@@ -76,18 +80,72 @@ def restore(manager: ocp.CheckpointManager, like, config_differences: Sequence[s
   damage = _check_file_list(path)
   if damage is None:
     abstract = jax.tree_util.tree_map(ocp.utils.to_shape_dtype_struct, like)
+    # Compared before orbax reads anything: a restore that fails part-way leaves reads running.
+    misfits = _shape_differences(_saved_metadata(manager, step), abstract)
+    if misfits:
+      raise _misfit_error(path, f'its arrays differ: {"; ".join(misfits[:4])}'
+                          f'{f"; and {len(misfits) - 4} more" if len(misfits) > 4 else ""}',
+                          config_differences)
     try:
       return manager.restore(step, args=ocp.args.StandardRestore(abstract))
     except Exception as e:  # orbax raises many types for unreadable files; name the folder.
       damage = f'orbax cannot restore it: {_telling_message(e, path)}'
       if config_differences:
-        raise errors.FilteredNerfError(
-            f'{path}: checkpoint does not fit the model of the config given now ({damage}); '
-            f'its run was trained with another config (- trained, + now):'
-            f'{configs.listing(config_differences)}\n'
-            'Use the config it was trained with (its config.gin)') from e
+        raise _misfit_error(path, damage, config_differences) from e
   raise errors.FilteredNerfError(f'{path}: checkpoint is damaged or incomplete ({damage}); '
                                  'delete that folder to use the one before it')
+
+
+def _misfit_error(path: str, why: str,
+                  config_differences: Sequence[str]) -> errors.FilteredNerfError:
+  """The error for a checkpoint that the model of the config given now cannot hold."""
+  if not config_differences:
+    return errors.FilteredNerfError(
+        f'{path}: checkpoint does not fit the model of the config given now ({why}); it was '
+        'saved from another model: another config than the run\'s config.gin (or it has '
+        'none), or another version of the code')
+  return errors.FilteredNerfError(
+      f'{path}: checkpoint does not fit the model of the config given now ({why}); '
+      f'its run was trained with another config (- trained, + now):'
+      f'{configs.listing(config_differences)}\n'
+      'Use the config it was trained with (its config.gin)')
+
+
+def _saved_metadata(manager: ocp.CheckpointManager, step: int):
+  """The tree of step `step`'s array metadata, or None where orbax cannot read it (the
+  restore that follows then fails and reports the folder as damaged)."""
+  try:
+    return manager.item_metadata(step)
+  except Exception:  # orbax raises many types for unreadable files (see restore).
+    return None
+
+
+def _array_shapes(tree) -> dict[str, tuple[int, ...]]:
+  """Each array leaf of `tree` (arrays, ShapeDtypeStructs or orbax's ArrayMetadata) by its
+  path, e.g. 'params.NerfMLP.Dense_0.kernel', whichever containers the path runs through
+  (a saved tree reads back as dicts and lists where the state has dataclasses and tuples)."""
+  def part(key) -> str:
+    for attribute in ('key', 'name', 'idx'):  # DictKey, GetAttrKey, SequenceKey.
+      if hasattr(key, attribute):
+        return str(getattr(key, attribute))
+    return str(key)
+  return {'.'.join(part(k) for k in path): tuple(leaf.shape)
+          for path, leaf in jax.tree_util.tree_leaves_with_path(tree) if hasattr(leaf, 'shape')}
+
+
+def _shape_differences(saved, abstract) -> list[str]:
+  """How the arrays of a checkpoint's metadata `saved` differ from those of `abstract`, one
+  line each ('name: saved (59, 16), model (63, 16)', 'name: saved only', 'name: model only'),
+  the model parameters' first; [] where they match, or where orbax gives no metadata (left to
+  the restore)."""
+  if saved is None:
+    return []
+  saved, wanted = _array_shapes(saved), _array_shapes(abstract)
+  lines = [f'{name}: saved {saved[name]}, model {wanted[name]}'
+           for name in saved.keys() & wanted.keys() if saved[name] != wanted[name]]
+  lines += [f'{name}: saved only' for name in saved.keys() - wanted.keys()]
+  lines += [f'{name}: model only' for name in wanted.keys() - saved.keys()]
+  return sorted(lines, key=lambda line: (not line.startswith('params.'), line))  # Params first.
 
 
 def _sha256(path: str) -> str:

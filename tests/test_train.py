@@ -12,6 +12,7 @@ import socket
 import subprocess
 import sys
 import time
+from typing import NamedTuple
 
 import cv2
 import gin
@@ -570,12 +571,13 @@ def test_metrics_log_resumes_at_the_step_and_only_the_primary_process_writes(tmp
   assert [json.loads(l)['step'] for l in path.read_text().splitlines()] == [10, 20, 21]
 
 
-@pytest.mark.filterwarnings('ignore::pytest.PytestUnraisableExceptionWarning')  # As below.
+@pytest.mark.filterwarnings('error::pytest.PytestUnraisableExceptionWarning')
 def test_rendering_a_model_under_another_config_warns(blender_scene, tmp_path, capsys):
   """render.py, eval.py and the benchmarks load a model through cli.load_trained_model, which
   warns where the run was trained with other bindings than those given now (naming them) and
   where its config.gin is missing; bookkeeping and training-only bindings say nothing. A changed
-  architecture fails at the restore, with an error naming the differing bindings."""
+  architecture fails before orbax reads an array (so no read is left running), with an error
+  naming the differing arrays and bindings."""
   run_dir = str(tmp_path / 'run')
   _debug_run_without_training(blender_scene, run_dir)
   bindings = [f"Config.data_dir = '{blender_scene}'", f"Config.checkpoint_dir = '{run_dir}'"]
@@ -596,7 +598,9 @@ def test_rendering_a_model_under_another_config_warns(blender_scene, tmp_path, c
     load('NerfMLP.net_width = 48')
   message = str(info.value)
   assert message.startswith(f'{run_dir}/40: checkpoint does not fit the model of the config '
-                            'given now (orbax cannot restore it: '), message
+                            'given now (its arrays differ: params.NerfMLP.Dense_0.bias: saved '
+                            '(32,), model (48,); '), message
+  assert 'and 14 more); its run' in message, message
   assert message.endswith('(- trained, + now):\n  - NerfMLP.net_width = 32\n'
                           '  + NerfMLP.net_width = 48\nUse the config it was trained with '
                           '(its config.gin)'), message
@@ -604,6 +608,24 @@ def test_rendering_a_model_under_another_config_warns(blender_scene, tmp_path, c
   os.remove(os.path.join(run_dir, 'config.gin'))
   assert load()[1] == (f'warning: {run_dir}/config.gin is missing: cannot check the config '
                        'checkpoint 40 was trained with\n')
+
+def test_checkpoint_shape_differences_name_arrays_across_container_types():
+  """A saved tree reads back as dicts and lists where the state had dataclasses and tuples:
+  the arrays are matched by their names, whatever containers their paths run through."""
+  class State(NamedTuple):  # Its fields' paths are attributes, as a TrainState's are.
+    params: dict
+    opt_state: tuple
+
+  like = State(params={'Dense_0': {'kernel': jax.ShapeDtypeStruct((60, 48), np.float32)}},
+               opt_state=(jax.ShapeDtypeStruct((), np.int32),))
+  saved = {'params': {'Dense_0': {'kernel': np.zeros((60, 32))}}, 'opt_state': [np.zeros(())]}
+  assert checkpoints._shape_differences(saved, like) == [
+      'params.Dense_0.kernel: saved (60, 32), model (60, 48)']
+  saved['opt_state'].append(np.zeros(3))
+  saved['params']['Dense_0']['kernel'] = np.zeros((60, 48))
+  assert checkpoints._shape_differences(saved, like) == ['opt_state.1: saved only']
+  assert checkpoints._shape_differences(None, like) == []  # No metadata: left to the restore.
+
 
 # orbax leaves the reads of a failed restore running, and they raise when garbage-collected.
 @pytest.mark.filterwarnings('ignore::pytest.PytestUnraisableExceptionWarning')
