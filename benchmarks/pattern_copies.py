@@ -57,7 +57,7 @@ def main() -> None:
   sharp_images = np.stack(split.images[:args.views])
   renders, rows, settings, step = {}, [], None, None
   for count in copies:
-    render_fn, model, step = load_render_fn(args, count, split)
+    render_fn, model, _, step = load_render_fn(args, count, split)
     if settings is None:
       settings = blur_quality.settings_of_kernels(blur_quality.filter_kernels(model, args.filter),
                                                   args.settings, config.data_dir)
@@ -92,7 +92,7 @@ def main() -> None:
 
 def load_render_fn(args: argparse.Namespace, count: int, split):
   """The one-evaluation render function of the checkpoint with the grid read at `count` pattern
-  copies, its model and step. The binding is read when the model is traced; the shared render
+  copies, its model, parameters and step. The binding is read when the model is traced; the shared render
   compilations are kept per model and gin configuration (`train_utils.compiled_render`), so
   each count gets a program of its own."""
   config = configs.load_config(args.gin_configs, args.gin_bindings
@@ -100,7 +100,7 @@ def load_render_fn(args: argparse.Namespace, count: int, split):
   model, params, step = cli.load_trained_model(config, split)
   render_fn = train_utils.make_render_fn(model, params)
   models.render_image(render_fn, split.rays(0), config.render_chunk_size)  # Traced now.
-  return render_fn, model, step
+  return render_fn, model, params, step
 
 
 def render_views(render_fn, views: list, config: configs.Config) -> np.ndarray:
@@ -163,14 +163,19 @@ def write_plot(path: str, summary: dict) -> None:
   left.plot(copies, [r['sharp_psnr'] for r in summary['rows']], 'k*--', label='sharp render')
   for axis, label in ((left, 'PSNR vs ground truth (dB)'),
                       (right, 'one evaluation / sharp render (1 copy)')):
-    axis.set_xscale('log', base=2)
-    axis.set_xticks(copies, [str(c) for c in copies])
-    axis.set_xlabel('copies of the multisample pattern')
-    axis.set_ylabel(label)
-    axis.grid(alpha=0.3)
-    axis.legend(fontsize=8)
+    copies_axis(axis, copies, label)
   fig.suptitle(f'{summary["name"]} (step {summary["step"]})')
   cli.save_figure_atomic(fig, path)
+
+
+def copies_axis(axis, copies: list[int], ylabel: str) -> None:
+  """An axis over pattern copies (log 2, a tick at each count), gridded, with its legend."""
+  axis.set_xscale('log', base=2)
+  axis.set_xticks(copies, [str(c) for c in copies])
+  axis.set_xlabel('copies of the multisample pattern')
+  axis.set_ylabel(ylabel)
+  axis.grid(alpha=0.3)
+  axis.legend(fontsize=8)
 
 
 if __name__ == '__main__':

@@ -19,6 +19,7 @@ import blur_quality  # noqa: E402
 import compositing_order  # noqa: E402
 import cost_of_features  # noqa: E402
 import edge_error  # noqa: E402
+import fit_and_generalisation  # noqa: E402
 import empty_space  # noqa: E402
 import equal_time  # noqa: E402
 import gap_to_monte_carlo  # noqa: E402
@@ -117,6 +118,9 @@ GAP_RESULTS = sorted(os.path.basename(path)[:-len('.json')]
 # Likewise every pattern_copies result (names ending in _copies_<step>).
 COPIES_RESULTS = sorted(os.path.basename(path)[:-len('.json')]
                         for path in glob.glob(os.path.join(RESULTS, '*_copies_*.json')))
+# And every fit_and_generalisation result (names ending in _fit_<step>).
+FIT_RESULTS = sorted(os.path.basename(path)[:-len('.json')]
+                     for path in glob.glob(os.path.join(RESULTS, '*_fit_*.json')))
 
 
 @pytest.mark.parametrize('module, name', [(blur_quality, 'dof_grid_parts_quality'),
@@ -132,7 +136,8 @@ COPIES_RESULTS = sorted(os.path.basename(path)[:-len('.json')]
                                            'dof_grid_n24_teacher_compositing_4k'),
                                           (blur_quality, 'dof_grid_n24_bigA_quality')]
                          + [(gap_to_monte_carlo, name) for name in GAP_RESULTS]
-                         + [(pattern_copies, name) for name in COPIES_RESULTS])
+                         + [(pattern_copies, name) for name in COPIES_RESULTS]
+                         + [(fit_and_generalisation, name) for name in FIT_RESULTS])
 def test_tables_are_what_their_json_says(module, name, tmp_path):
   """Each committed table (parts columns included: the aperture's for depth of field, the
   exposure's for motion) is what the table writer makes of the committed JSON beside it."""
@@ -288,6 +293,46 @@ def test_settings_of_kernels_keep_the_kernels_kind_and_exit_naming_a_scene_witho
     json.dump({'settings': scene[:2]}, f)
   with pytest.raises(SystemExit, match=f"{tmp_path}: no ground-truth settings of kind 'motion'"):
     blur_quality.settings_of_kernels((filters.MotionFilter(),), '', str(tmp_path))
+
+
+def test_fit_and_generalisation_takes_views_of_the_split_and_names_the_flag(capsys):
+  parser = argparse.ArgumentParser()
+  assert fit_and_generalisation.chosen_views(parser, '--train_views', '37,0,37', 100) == [0, 37]
+  for text in ('100', '-1', 'a'):
+    with pytest.raises(SystemExit):
+      fit_and_generalisation.chosen_views(parser, '--train_views', text, 100)
+    assert '--train_views' in capsys.readouterr().err
+  assert fit_and_generalisation.positive_integers(parser, '--copies', '2,1') == [2, 1]
+  for text in ('0', '1,x'):
+    with pytest.raises(SystemExit):
+      fit_and_generalisation.positive_integers(parser, '--copies', text)
+    assert '--copies' in capsys.readouterr().err
+
+
+def test_fit_and_generalisation_means_each_split_over_its_views(tmp_path):
+  rows = [{'copies': c, 'setting': 's2', 'split': split, 'view': v, 'sharp_vs_photo': 40.0,
+           'ours_vs_mc': score}
+          for c, split, v, score in [(1, 'train', 0, 39.0), (1, 'train', 37, 41.0),
+                                     (1, 'test', 0, 37.0), (2, 'train', 0, 40.0),
+                                     (2, 'train', 37, 42.0), (2, 'test', 0, 39.0)]]
+  summary = {'name': 'fit', 'configs': ['c.gin'], 'bindings': [], 'mc': 256, 'step': 5,
+             'copies': [1, 2], 'machine': 'm', 'settings': {'s2': {'blur_px': 4.5}},
+             'rows': rows}
+  assert fit_and_generalisation.split_means(summary) == {
+      (1, 's2', 'train'): 40.0, (1, 's2', 'test'): 37.0, (2, 's2', 'train'): 41.0,
+      (2, 's2', 'test'): 39.0}
+  fit_and_generalisation.write_table(str(tmp_path / 'fit.md'), summary)
+  table = (tmp_path / 'fit.md').read_text()
+  assert '| s2 | 4.5 | train | 37 | 40.00 | 41.00 | 42.00 |' in table
+  assert '| s2 | | test, mean | | | 37.00 | 39.00 |' in table
+  fit_and_generalisation.write_plot(str(tmp_path / 'fit.png'), summary)
+  assert (tmp_path / 'fit.png').stat().st_size > 0
+  summary['mc_vs_mc'] = {'s2/train/0': 43.0, 's2/train/37': 44.0, 's2/test/0': 45.0}
+  fit_and_generalisation.write_table(str(tmp_path / 'noise.md'), summary)
+  table = (tmp_path / 'noise.md').read_text()
+  assert table.splitlines()[4].endswith('| ours vs MC, 2 copies | MC vs MC, other samples |')
+  assert '| s2 | 4.5 | train | 37 | 40.00 | 41.00 | 42.00 | 44.00 |' in table
+  assert '| s2 | | test, mean | | | 37.00 | 39.00 | |' in table
 
 
 def test_gap_to_monte_carlo_takes_saved_steps_in_order_and_names_the_missing(tmp_path, capsys):
