@@ -51,7 +51,7 @@ def main() -> None:
   args = parser.parse_args()
   if args.mc < 1:
     parser.error(f'--mc: must be at least 1, got {args.mc}')
-  copies = sorted({1} | set(positive_integers(parser, '--copies', args.copies)))
+  copies = pattern_copies.copy_counts(parser, args.copies)
   config = configs.load_config(args.gin_configs, args.gin_bindings)
   splits = {name: cli.load_split(config, name) for name in SPLITS}
   views = {name: chosen_views(parser, f'--{name}_views', getattr(args, f'{name}_views'),
@@ -62,9 +62,11 @@ def main() -> None:
     if settings is None:  # Monte Carlo through the trained pattern (copies = 1), once per view.
       kernels = blur_quality.filter_kernels(model, args.filter)
       settings = blur_quality.settings_of_kernels(kernels, args.settings, config.data_dir)
-      mc_fn, other_mc_fn = (train_utils.make_monte_carlo_render_fn(model, params, kernels,
-                                                                   args.mc, seed=seed)
-                            for seed in (args.mc, 2 * args.mc))
+      mc_fn = train_utils.make_monte_carlo_render_fn(model, params, kernels, args.mc,
+                                                     seed=args.mc)
+      if args.mc_noise:  # Other kernel samples: another seed.
+        other_mc_fn = train_utils.make_monte_carlo_render_fn(model, params, kernels, args.mc,
+                                                             seed=2 * args.mc)
     for split_name in SPLITS:
       split = splits[split_name]
       for view in views[split_name]:
@@ -77,9 +79,10 @@ def main() -> None:
           if key not in monte_carlo:
             monte_carlo[key] = pattern_copies.render_views(mc_fn, [blurred], config)
             if args.mc_noise:
-              mc_noise['/'.join(map(str, key))] = pattern_copies.psnr(
+              name = '/'.join(map(str, key))
+              mc_noise[name] = pattern_copies.psnr(
                   pattern_copies.render_views(other_mc_fn, [blurred], config), monte_carlo[key])
-              print(json.dumps({'mc_vs_mc': mc_noise}), flush=True)
+              print(json.dumps({'mc_vs_mc': {name: mc_noise[name]}}), flush=True)
           rows.append({'copies': count, 'setting': setting['name'], 'split': split_name,
                        'view': view, 'sharp_vs_photo': sharp,
                        'ours_vs_mc': pattern_copies.psnr(
@@ -94,17 +97,6 @@ def main() -> None:
                           for s in settings},
              'rows': rows}
   benchmark_io.write_results(args.name, summary, write_table, write_plot)
-
-
-def positive_integers(parser: argparse.ArgumentParser, flag: str, text: str) -> list[int]:
-  """Comma-separated integers of at least 1; exits naming the flag otherwise."""
-  try:
-    values = [int(v) for v in text.split(',')]
-  except ValueError:
-    parser.error(f'{flag}: {text!r} is not comma-separated integers')
-  if not values or min(values) < 1:
-    parser.error(f'{flag}: need integers of at least 1, got {text!r}')
-  return values
 
 
 def chosen_views(parser: argparse.ArgumentParser, flag: str, text: str, count: int) -> list[int]:

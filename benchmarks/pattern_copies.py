@@ -44,12 +44,9 @@ def main() -> None:
   parser.add_argument('--views', type=int, default=1, help='test views scored (the first ones)')
   parser.add_argument('--rounds', type=int, default=5, help='alternating timing rounds')
   args = parser.parse_args()
-  try:
-    copies = sorted({int(c) for c in args.copies.split(',')} | {1})
-  except ValueError:
-    parser.error(f'--copies: {args.copies!r} is not comma-separated integers')
-  if copies[0] < 1 or args.views < 1 or args.rounds < 1:
-    parser.error('--copies, --views, --rounds: must be at least 1')
+  copies = copy_counts(parser, args.copies)
+  if args.views < 1 or args.rounds < 1:
+    parser.error('--views, --rounds: must be at least 1')
   config = configs.load_config(args.gin_configs, args.gin_bindings)
   split = cli.load_split(config, 'test')
   args.views = min(args.views, len(split.names))
@@ -90,11 +87,23 @@ def main() -> None:
   benchmark_io.write_results(args.name, summary, write_table, write_plot)
 
 
+def copy_counts(parser: argparse.ArgumentParser, text: str) -> list[int]:
+  """The --copies counts (comma-separated, each at least 1) with 1, the trained pattern, always
+  among them, ascending; exits naming the flag otherwise."""
+  try:
+    counts = {int(c) for c in text.split(',')}
+  except ValueError:
+    parser.error(f'--copies: {text!r} is not comma-separated integers')
+  if min(counts) < 1:
+    parser.error(f'--copies: need counts of at least 1, got {text!r}')
+  return sorted(counts | {1})
+
+
 def load_render_fn(args: argparse.Namespace, count: int, split):
   """The one-evaluation render function of the checkpoint with the grid read at `count` pattern
-  copies, its model, parameters and step. The binding is read when the model is traced; the shared render
-  compilations are kept per model and gin configuration (`train_utils.compiled_render`), so
-  each count gets a program of its own."""
+  copies, its model, parameters and step. The binding is read when the model is traced; the
+  shared render compilations are kept per model and gin configuration
+  (`train_utils.compiled_render`), so each count gets a program of its own."""
   config = configs.load_config(args.gin_configs, args.gin_bindings
                                + [f'NerfMLP.grid_pattern_copies = {count}'])
   model, params, step = cli.load_trained_model(config, split)

@@ -302,10 +302,10 @@ def test_fit_and_generalisation_takes_views_of_the_split_and_names_the_flag(caps
     with pytest.raises(SystemExit):
       fit_and_generalisation.chosen_views(parser, '--train_views', text, 100)
     assert '--train_views' in capsys.readouterr().err
-  assert fit_and_generalisation.positive_integers(parser, '--copies', '2,1') == [2, 1]
+  assert pattern_copies.copy_counts(parser, '4,2,4') == [1, 2, 4]  # The trained pattern too.
   for text in ('0', '1,x'):
     with pytest.raises(SystemExit):
-      fit_and_generalisation.positive_integers(parser, '--copies', text)
+      pattern_copies.copy_counts(parser, text)
     assert '--copies' in capsys.readouterr().err
 
 

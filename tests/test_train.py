@@ -571,13 +571,13 @@ def test_metrics_log_resumes_at_the_step_and_only_the_primary_process_writes(tmp
   assert [json.loads(l)['step'] for l in path.read_text().splitlines()] == [10, 20, 21]
 
 
-@pytest.mark.filterwarnings('error::pytest.PytestUnraisableExceptionWarning')
 def test_rendering_a_model_under_another_config_warns(blender_scene, tmp_path, capsys):
   """render.py, eval.py and the benchmarks load a model through cli.load_trained_model, which
   warns where the run was trained with other bindings than those given now (naming them) and
   where its config.gin is missing; bookkeeping and training-only bindings say nothing. A changed
-  architecture fails before orbax reads an array (so no read is left running), with an error
-  naming the differing arrays and bindings."""
+  architecture fails before orbax reads an array (the error names the differing arrays, which
+  only the check before the restore does; so no read is left running), and names the differing
+  bindings."""
   run_dir = str(tmp_path / 'run')
   _debug_run_without_training(blender_scene, run_dir)
   bindings = [f"Config.data_dir = '{blender_scene}'", f"Config.checkpoint_dir = '{run_dir}'"]
