@@ -21,6 +21,7 @@ import cost_of_features  # noqa: E402
 import edge_error  # noqa: E402
 import fit_and_generalisation  # noqa: E402
 import empty_space  # noqa: E402
+import error_budget  # noqa: E402
 import equal_time  # noqa: E402
 import gap_to_monte_carlo  # noqa: E402
 import latest_tables  # noqa: E402
@@ -121,6 +122,9 @@ COPIES_RESULTS = sorted(os.path.basename(path)[:-len('.json')]
 # And every fit_and_generalisation result (names ending in _fit_<step>).
 FIT_RESULTS = sorted(os.path.basename(path)[:-len('.json')]
                      for path in glob.glob(os.path.join(RESULTS, '*_fit_*.json')))
+# And every error_budget result (names ending in _budget_<step>).
+BUDGET_RESULTS = sorted(os.path.basename(path)[:-len('.json')]
+                        for path in glob.glob(os.path.join(RESULTS, '*_budget_*.json')))
 
 
 @pytest.mark.parametrize('module, name', [(blur_quality, 'dof_grid_parts_quality'),
@@ -137,7 +141,8 @@ FIT_RESULTS = sorted(os.path.basename(path)[:-len('.json')]
                                           (blur_quality, 'dof_grid_n24_bigA_quality')]
                          + [(gap_to_monte_carlo, name) for name in GAP_RESULTS]
                          + [(pattern_copies, name) for name in COPIES_RESULTS]
-                         + [(fit_and_generalisation, name) for name in FIT_RESULTS])
+                         + [(fit_and_generalisation, name) for name in FIT_RESULTS]
+                         + [(error_budget, name) for name in BUDGET_RESULTS])
 def test_tables_are_what_their_json_says(module, name, tmp_path):
   """Each committed table (parts columns included: the aperture's for depth of field, the
   exposure's for motion) is what the table writer makes of the committed JSON beside it."""
@@ -307,6 +312,57 @@ def test_fit_and_generalisation_takes_views_of_the_split_and_names_the_flag(caps
     with pytest.raises(SystemExit):
       pattern_copies.copy_counts(parser, text)
     assert '--copies' in capsys.readouterr().err
+
+
+def _psnr(a: np.ndarray, b: np.ndarray) -> float:
+  return error_budget.psnr_of_mse(float(np.mean((a - b) ** 2)))
+
+
+def test_error_budget_recovers_the_unseen_blur_and_its_margin():
+  """Brute force: images with independent errors of known size. The budget recovers one
+  evaluation's distance from the exact blur (which it never sees), and an evaluation made
+  exactly 'needed' from the blur lands the margin under Monte Carlo against the truth."""
+  rng = np.random.default_rng(0)
+  shape = (400, 400, 3)
+  truth = rng.uniform(0.2, 0.8, shape)
+  blur = truth + rng.normal(0.0, 0.006, shape)  # The sharp field's error, blurred.
+  mc, mc_other = (blur + rng.normal(0.0, 0.005, shape) for _ in range(2))  # Sample noise.
+  ours = blur + rng.normal(0.0, 0.012, shape)
+  budget = error_budget.one_evaluation_budget(_psnr(mc, truth), _psnr(mc, mc_other),
+                                              _psnr(ours, mc), margin_db=1.0)
+  assert budget['ours_vs_blur'] == pytest.approx(_psnr(ours, blur), abs=0.05)
+  assert budget['mc_noise'] == pytest.approx(_psnr(mc, blur), abs=0.05)
+  assert budget['blur_vs_truth'] == pytest.approx(_psnr(blur, truth), abs=0.1)
+  assert budget['ours_vs_truth_predicted'] == pytest.approx(_psnr(ours, truth), abs=0.05)
+  assert budget['shortfall'] > 0  # 0.012 is far more than a 1 dB margin allows.
+  sigma = np.sqrt(error_budget.mse_of_psnr(budget['needed']))
+  just_enough = blur + rng.normal(0.0, sigma, shape)
+  assert _psnr(just_enough, truth) == pytest.approx(_psnr(mc, truth) - 1.0, abs=0.05)
+  with pytest.raises(ValueError, match='not uncorrelated'):  # Noise above Monte Carlo's error.
+    error_budget.one_evaluation_budget(40.0, 36.0, 35.0)
+
+
+def test_error_budget_pairs_one_render_of_the_two_results():
+  gap = {'name': 'g', 'views': 1, 'mc': 256, 'rows': [
+      {'step': 20, 'setting': 's2', 'blur_px': 4.5, 'all': {'ours': 36.5, 'mc': 41.5},
+       'ours_vs_mc_psnr': 36.2}]}
+  fit = {'name': 'f', 'mc': 256, 'step': 20, 'copies': [1, 2], 'settings': {'s2': {}},
+         'mc_vs_mc': {'s2/test/0': 40.8},
+         'rows': [{'copies': c, 'setting': 's2', 'split': split, 'view': v, 'ours_vs_mc': s}
+                  for c, split, v, s in [(1, 'train', 0, 37.0), (1, 'test', 0, 36.2),
+                                         (2, 'test', 0, 38.0)]]}
+  rows = error_budget.budget_rows(gap, fit, 1.0)
+  assert [(row['copies'], row['ours_vs_truth']) for row in rows] == [(1, 36.5), (2, None)]
+  assert rows[1]['ours_vs_blur'] > rows[0]['ours_vs_blur']
+  assert rows[0]['needed'] == rows[1]['needed']  # The same Monte Carlo render and truth.
+  for field, value, message in [('ours_vs_mc_psnr', 36.5, 'not the same Monte Carlo render'),
+                                ('views', 2, 'views is 2')]:
+    broken = json.loads(json.dumps(gap))
+    (broken['rows'][0] if field != 'views' else broken)[field] = value
+    with pytest.raises(ValueError, match=message):
+      error_budget.budget_rows(broken, fit, 1.0)
+  with pytest.raises(ValueError, match='f.json: no mc_vs_mc'):
+    error_budget.budget_rows(gap, {**fit, 'mc_vs_mc': {}}, 1.0)
 
 
 def test_fit_and_generalisation_means_each_split_over_its_views(tmp_path):
