@@ -112,14 +112,17 @@ def budget_rows(gap: dict, fit: dict, margin_db: float) -> list[dict]:
     gap_row = gap_rows[setting]
     ours_vs_mc = {row['copies']: row['ours_vs_mc'] for row in fit['rows']
                   if row['setting'] == setting and f'{row["split"]}/{row["view"]}' == VIEW_KEY}
+    noise_key = f'{setting}/{VIEW_KEY}'
+    if 1 not in ours_vs_mc or noise_key not in fit['mc_vs_mc']:
+      raise ValueError(f'{fit["name"]}.json: no rows or mc_vs_mc of {noise_key} (the budget '
+                       'reads test view 0: fit_and_generalisation.py --test_views 0,...)')
     if abs(ours_vs_mc[1] - gap_row['ours_vs_mc_psnr']) > SAME_RENDER_DB:
       raise ValueError(
           f'{fit["name"]}.json ours_vs_mc of {setting} {VIEW_KEY}, 1 copy, '
           f'{ours_vs_mc[1]:.3f} dB, is not {gap["name"]}.json ours_vs_mc_psnr '
           f'{gap_row["ours_vs_mc_psnr"]:.3f}: not the same Monte Carlo render')
     for copies in fit['copies']:
-      budget = one_evaluation_budget(gap_row['all']['mc'],
-                                     fit['mc_vs_mc'][f'{setting}/{VIEW_KEY}'],
+      budget = one_evaluation_budget(gap_row['all']['mc'], fit['mc_vs_mc'][noise_key],
                                      ours_vs_mc[copies], margin_db)
       rows.append({'setting': setting, 'blur_px': gap_row['blur_px'], 'copies': copies,
                    'mc_vs_truth': gap_row['all']['mc'],

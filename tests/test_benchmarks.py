@@ -363,6 +363,8 @@ def test_error_budget_pairs_one_render_of_the_two_results():
       error_budget.budget_rows(broken, fit, 1.0)
   with pytest.raises(ValueError, match='f.json: no mc_vs_mc'):
     error_budget.budget_rows(gap, {**fit, 'mc_vs_mc': {}}, 1.0)
+  with pytest.raises(ValueError, match='f.json: no rows or mc_vs_mc of s2/test/0'):
+    error_budget.budget_rows(gap, {**fit, 'mc_vs_mc': {'s2/test/1': 40.8}}, 1.0)
 
 
 def test_fit_and_generalisation_means_each_split_over_its_views(tmp_path):
