@@ -27,7 +27,6 @@ Writes results/<name>.json, .md and .png.
 
 import argparse
 import json
-import math
 import os
 
 import matplotlib
@@ -36,6 +35,7 @@ import matplotlib.pyplot as plt
 
 import benchmark_io
 from internal import cli
+from internal import image
 
 # The fit result's view that the gap result's first test view is (gap_to_monte_carlo renders the
 # first --views test views; this budget reads a gap result of one).
@@ -46,11 +46,8 @@ SAME_RENDER_DB = 0.01
 
 
 def mse_of_psnr(psnr: float) -> float:
+  """The inverse of `image.mse_to_psnr` (signals in [0, 1])."""
   return 10.0 ** (-psnr / 10.0)
-
-
-def psnr_of_mse(mse: float) -> float:
-  return -10.0 * math.log10(mse)
 
 
 def one_evaluation_budget(mc_vs_truth: float, mc_vs_mc: float, ours_vs_mc: float,
@@ -78,15 +75,15 @@ def one_evaluation_budget(mc_vs_truth: float, mc_vs_mc: float, ours_vs_mc: float
   ours = mse_of_psnr(ours_vs_mc) - noise
   if blur <= 0.0 or ours <= 0.0:
     raise ValueError(
-        f'Monte Carlo noise {psnr_of_mse(noise):.2f} dB (from MC vs MC {mc_vs_mc:.2f}) is not '
-        f'below both Monte Carlo vs truth ({mc_vs_truth:.2f}) and ours vs MC ({ours_vs_mc:.2f}): '
-        'the errors are not uncorrelated, and no budget follows')
+        f'Monte Carlo noise {image.mse_to_psnr(noise):.2f} dB (from MC vs MC {mc_vs_mc:.2f}) '
+        f'is not below both Monte Carlo vs truth ({mc_vs_truth:.2f}) and ours vs MC '
+        f'({ours_vs_mc:.2f}): the errors are not uncorrelated, and no budget follows')
   factor = 10.0 ** (margin_db / 10.0)
-  needed = psnr_of_mse((factor - 1.0) * blur + factor * noise)
-  return {'mc_noise': psnr_of_mse(noise), 'blur_vs_truth': psnr_of_mse(blur),
-          'ours_vs_blur': psnr_of_mse(ours), 'needed': needed,
-          'shortfall': needed - psnr_of_mse(ours),
-          'ours_vs_truth_predicted': psnr_of_mse(blur + ours)}
+  needed = image.mse_to_psnr((factor - 1.0) * blur + factor * noise)
+  return {'mc_noise': image.mse_to_psnr(noise), 'blur_vs_truth': image.mse_to_psnr(blur),
+          'ours_vs_blur': image.mse_to_psnr(ours), 'needed': needed,
+          'shortfall': needed - image.mse_to_psnr(ours),
+          'ours_vs_truth_predicted': image.mse_to_psnr(blur + ours)}
 
 
 def budget_rows(gap: dict, fit: dict, margin_db: float) -> list[dict]:

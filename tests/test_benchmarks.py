@@ -31,6 +31,7 @@ from internal import checkpoints  # noqa: E402
 from internal import configs  # noqa: E402
 from internal import errors  # noqa: E402
 from internal import filters  # noqa: E402
+from internal import image  # noqa: E402
 
 
 def test_speedup_interpolates_monte_carlo_in_log_time():
@@ -315,7 +316,7 @@ def test_fit_and_generalisation_takes_views_of_the_split_and_names_the_flag(caps
 
 
 def _psnr(a: np.ndarray, b: np.ndarray) -> float:
-  return error_budget.psnr_of_mse(float(np.mean((a - b) ** 2)))
+  return float(image.mse_to_psnr(np.mean((a - b) ** 2)))  # Floats, so no [0, 1] clipping.
 
 
 def test_error_budget_recovers_the_unseen_blur_and_its_margin():
