@@ -22,6 +22,7 @@ import edge_error  # noqa: E402
 import fit_and_generalisation  # noqa: E402
 import empty_space  # noqa: E402
 import error_budget  # noqa: E402
+import error_spectrum  # noqa: E402
 import equal_time  # noqa: E402
 import gap_to_monte_carlo  # noqa: E402
 import latest_tables  # noqa: E402
@@ -126,6 +127,9 @@ FIT_RESULTS = sorted(os.path.basename(path)[:-len('.json')]
 # And every error_budget result (names ending in _budget_<step>).
 BUDGET_RESULTS = sorted(os.path.basename(path)[:-len('.json')]
                         for path in glob.glob(os.path.join(RESULTS, '*_budget_*.json')))
+# And every error_spectrum result (names ending in _spectrum_<step>).
+SPECTRUM_RESULTS = sorted(os.path.basename(path)[:-len('.json')]
+                          for path in glob.glob(os.path.join(RESULTS, '*_spectrum_*.json')))
 
 
 @pytest.mark.parametrize('module, name', [(blur_quality, 'dof_grid_parts_quality'),
@@ -143,7 +147,8 @@ BUDGET_RESULTS = sorted(os.path.basename(path)[:-len('.json')]
                          + [(gap_to_monte_carlo, name) for name in GAP_RESULTS]
                          + [(pattern_copies, name) for name in COPIES_RESULTS]
                          + [(fit_and_generalisation, name) for name in FIT_RESULTS]
-                         + [(error_budget, name) for name in BUDGET_RESULTS])
+                         + [(error_budget, name) for name in BUDGET_RESULTS]
+                         + [(error_spectrum, name) for name in SPECTRUM_RESULTS])
 def test_tables_are_what_their_json_says(module, name, tmp_path):
   """Each committed table (parts columns included: the aperture's for depth of field, the
   exposure's for motion) is what the table writer makes of the committed JSON beside it."""
@@ -341,6 +346,71 @@ def test_error_budget_recovers_the_unseen_blur_and_its_margin():
   assert _psnr(just_enough, truth) == pytest.approx(_psnr(mc, truth) - 1.0, abs=0.05)
   with pytest.raises(ValueError, match='not uncorrelated'):  # Noise above Monte Carlo's error.
     error_budget.one_evaluation_budget(40.0, 36.0, 35.0)
+
+
+def test_radial_power_sums_to_the_mean_squared_error_and_is_flat_for_white_noise():
+  rng = np.random.default_rng(0)
+  noise = rng.normal(0.0, 0.1, (3, 48, 64, 3))
+  power = error_spectrum.radial_power(noise)
+  windowed = noise * error_spectrum.hann_window(48, 64)
+  assert power.sum() == pytest.approx(np.mean(windowed**2), rel=1e-9)  # Parseval.
+  assert power.sum() == pytest.approx(np.mean(noise**2), rel=0.05)  # Stationary: its power.
+  shares = error_spectrum.band_shares(48, 64)
+  assert shares.sum() == pytest.approx(1.0)
+  # White: each band holds its share of the frequencies (the lowest bands hold too few of them
+  # for a steady estimate).
+  np.testing.assert_allclose(power[4:] / shares[4:], np.mean(noise**2), rtol=0.15)
+  smooth_power = error_spectrum.radial_power(error_spectrum.gaussian_blur(noise, 3.0))
+  # A 3 px blur passes 2% of the amplitude at 0.15 cycles / px: the window keeps the borders'
+  # wrap-around jumps from leaking above it.
+  assert smooth_power[:5].sum() > 0.999 * smooth_power.sum()
+  with pytest.raises(ValueError, match='band edges end'):
+    error_spectrum.radial_power(noise, edges=(0.0, 0.25, 0.5))
+
+
+def test_error_spectrum_recovers_each_error_from_the_four_renders():
+  """Brute force: a blur B, one evaluation with a smooth error of its own, two Monte Carlo
+  renders with white noise, a truth with an error of its own. The spectra take the noise out of
+  one evaluation's distance from Monte Carlo, put its error in the low bands, and the post-blur
+  test tells an under-blurred evaluation from this one."""
+  rng = np.random.default_rng(1)
+  shape = (2, 64, 64, 3)
+  blur = 0.5 + error_spectrum.gaussian_blur(rng.normal(0.0, 0.3, shape), 2.0)
+  truth = blur + rng.normal(0.0, 0.004, shape)
+  mc, mc_other = (blur + rng.normal(0.0, 0.01, shape) for _ in range(2))
+  smooth_error = error_spectrum.gaussian_blur(rng.normal(0.0, 0.1, shape), 4.0)
+  ours = blur + smooth_error
+  row = error_spectrum.setting_row('s', 4.5, ours, mc, mc_other, truth, [0.0, 1.0])
+  mse = lambda a, b: np.mean((a - b)**2)
+  assert row['psnr']['ours_vs_blur'] == pytest.approx(
+      error_spectrum.psnr_of_mse(mse(ours, blur)), abs=0.3)
+  assert row['psnr']['mc_noise'] == pytest.approx(error_spectrum.psnr_of_mse(mse(mc, blur)),
+                                                  abs=0.1)
+  assert row['psnr']['blur_vs_truth'] == pytest.approx(
+      error_spectrum.psnr_of_mse(mse(truth, blur)), abs=0.5)
+  bands = np.asarray(row['bands']['ours_vs_blur'])
+  assert bands[:4].sum() > 0.9 * bands.sum()  # A 4 px smooth error: under 0.1 cycle/px.
+  assert row['post_blur'][1]['vs_truth'] < row['post_blur'][0]['vs_truth']  # Not under-blurred.
+  # Its error is independent of the blur: gain 1 where the blur has content (a 2 px blur of
+  # white noise: up to 0.15 cycle / px); the attenuated blur's gain is its factor.
+  np.testing.assert_allclose(row['gain'][1:5], 1.0, atol=0.1)  # Band 0: too few frequencies.
+  halved = blur.mean() + 0.5 * (blur - blur.mean())
+  faded = error_spectrum.setting_row('s', 4.5, halved, mc, mc_other, truth, [0.0])
+  np.testing.assert_allclose(faded['gain'][:5], 0.5, atol=0.05)
+  sharp_detail = ours + rng.normal(0.0, 0.05, shape)  # Detail the blur does not have.
+  under = error_spectrum.setting_row('s', 4.5, sharp_detail, mc, mc_other, truth, [0.0, 1.0])
+  assert under['post_blur'][1]['vs_truth'] > under['post_blur'][0]['vs_truth']
+  excess = np.asarray(under['bands']['ours_vs_blur']) - bands
+  assert excess[4:].sum() > 0.9 * excess.sum()  # White detail: mostly above 0.1 cycle / px.
+
+
+def test_error_spectrum_post_blur_widths_start_at_zero_and_name_the_flag(capsys):
+  parser = argparse.ArgumentParser()
+  assert error_spectrum.sigmas(parser, '2,0.5') == [0.0, 0.5, 2.0]
+  for bad in ('1,x', '-1'):
+    with pytest.raises(SystemExit):
+      error_spectrum.sigmas(parser, bad)
+    assert '--post_blur' in capsys.readouterr().err
 
 
 def test_error_budget_pairs_one_render_of_the_two_results():
