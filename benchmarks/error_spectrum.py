@@ -27,8 +27,10 @@ as a direct test over the whole image, one evaluation blurred once more by a Gau
 --post_blur pixels (standard deviation) against G and against M: a gain at some width means one
 evaluation carries detail its blur should not (under-blurred); a loss says little where part of
 the image is in focus, which any blur degrades.
-With --renders FILE.npz the four renders of each setting are kept there (written after
-rendering, read instead of rendering when the file holds them), so the analysis can be rerun.
+With --renders FILE.npz the four renders of each setting are kept there (each written once
+rendered, read instead of rendering when the file holds it; use it with the same checkpoint and
+settings), so the analysis can be rerun; --copies N reads the NeRF grid at N pattern copies
+for one evaluation only (`pattern_copies.py`), which such a file then keeps apart.
 Writes results/<name>.json, .md and .png (the spectra), <name>_maps.png (the first view of
 each setting: one evaluation, Monte Carlo and the magnitude of their difference and of the
 noise, magnified alike) and <name>_spectra2d.png (the 2-D spectra of one evaluation's error
@@ -49,11 +51,11 @@ import numpy as np
 
 import benchmark_io
 import blur_quality
-import edge_error
 import pattern_copies
 import render as render_command
 from internal import cli
 from internal import configs
+from internal import datasets
 from internal import image
 from internal import train_utils
 
@@ -247,9 +249,12 @@ def main() -> None:
                       help='extra Gaussian blur of one evaluation, pixels (comma-separated)')
   parser.add_argument('--renders', default='',
                       help='an .npz file that keeps the renders (read when it holds them)')
+  parser.add_argument('--copies', type=int, default=1,
+                      help='one evaluation with the NeRF grid read at this many pattern copies')
   args = parser.parse_args()
-  if args.views < 1 or args.mc < 1:
-    parser.error(f'--views, --mc: must be at least 1, got {args.views}, {args.mc}')
+  if min(args.views, args.mc, args.copies) < 1:
+    parser.error(f'--views, --mc, --copies: must be at least 1, got {args.views}, {args.mc}, '
+                 f'{args.copies}')
   post_blur = sigmas(parser, args.post_blur)
   config = configs.load_config(args.gin_configs, args.gin_bindings)
   split = cli.load_split(config, 'test')
@@ -257,7 +262,10 @@ def main() -> None:
   model, params, step = cli.load_trained_model(config, split)
   kernels = blur_quality.filter_kernels(model, args.filter)
   settings = blur_quality.settings_of_kernels(kernels, args.settings, config.data_dir)
-  ours_fn = train_utils.make_render_fn(model, params)
+  if args.copies == 1:
+    ours_fn = train_utils.make_render_fn(model, params)
+  else:  # The NeRF grid read at more pattern copies; Monte Carlo keeps the trained pattern.
+    ours_fn = pattern_copies.load_render_fn(args, args.copies, split)[0]
   mc_fn = train_utils.make_monte_carlo_render_fn(model, params, kernels, args.mc, seed=args.mc)
   other_mc_fn = train_utils.make_monte_carlo_render_fn(model, params, kernels, args.mc,
                                                        seed=2 * args.mc)
@@ -265,17 +273,20 @@ def main() -> None:
   kept = dict(np.load(args.renders)) if args.renders and os.path.exists(args.renders) else {}
   rows, tiles, spectra_2d = [], [], []
   for setting in settings:
-    keys = [f'{setting["name"]}/{part}' for part in RENDERS]
-    if not all(k in kept and len(kept[k]) == views for k in keys):
-      truth, ours, mc = edge_error.render_setting(setting, base_views, split, config, ours_fn,
-                                                  mc_fn)
-      mc_other = pattern_copies.render_views(
-          other_mc_fn, [blur_quality.with_setting(v, setting, split) for v in base_views],
-          config)
-      kept.update(zip(keys, (ours, mc, mc_other, truth)))
-      if args.renders:
-        save_renders(args.renders, kept)
-    ours, mc, mc_other, truth = (float_srgb(kept[k]) for k in keys)
+    blurred = [blur_quality.with_setting(v, setting, split) for v in base_views]
+    renderers = {
+        'ours': lambda: pattern_copies.render_views(ours_fn, blurred, config),
+        'mc': lambda: pattern_copies.render_views(mc_fn, blurred, config),
+        'mc_other': lambda: pattern_copies.render_views(other_mc_fn, blurred, config),
+        'truth': lambda: np.stack(datasets.load_ground_truth(
+            config.data_dir, setting, views, config.background))}
+    keys = {part: render_key(setting['name'], part, args.copies) for part in RENDERS}
+    for part, key in keys.items():  # Only what the file does not hold yet.
+      if key not in kept or len(kept[key]) != views:
+        kept[key] = renderers[part]()
+        if args.renders:
+          save_renders(args.renders, kept)
+    ours, mc, mc_other, truth = (float_srgb(kept[keys[part]]) for part in RENDERS)
     rows.append(setting_row(setting['name'], blur_quality.blur_px(setting), ours, mc, mc_other,
                             truth, post_blur))
     print(json.dumps({'setting': setting['name'], 'psnr': rows[-1]['psnr']}), flush=True)
@@ -284,6 +295,7 @@ def main() -> None:
     spectra_2d.append((setting['name'], *spectrum_maps(ours, mc, mc_other)))
   summary = {'name': args.name, 'configs': args.gin_configs, 'bindings': args.gin_bindings,
              'filter': args.filter, 'mc': args.mc, 'views': views, 'step': step,
+             'copies': args.copies,
              'band_edges': list(BAND_EDGES),
              'band_shares': band_shares(*truth.shape[-3:-1]).tolist(),
              'machine': render_command.machine_name(),
@@ -296,11 +308,25 @@ def main() -> None:
                       spectra_2d)
 
 
+def render_key(setting: str, part: str, copies: int) -> str:
+  """The --renders file's key of a setting's render: 'setting/part', one evaluation's with
+  its pattern copies when more than the trained one ('setting/ours_copies2')."""
+  return f'{setting}/{part}' if part != 'ours' or copies == 1 else f'{setting}/ours_copies{copies}'
+
+
 def save_renders(path: str, renders: dict[str, np.ndarray]) -> None:
   """Writes the renders (linear RGB, by 'setting/part') to an .npz file atomically."""
   buffer = io.BytesIO()
   np.savez_compressed(buffer, **renders)
   cli.write_bytes_atomic(path, buffer.getvalue())
+
+
+def copies_text(copies: int) -> str:
+  """The table's note of one evaluation's pattern copies ('' for the trained pattern alone)."""
+  if copies == 1:
+    return ''
+  return (f' One evaluation reads the NeRF grid at {copies} pattern copies (Monte Carlo at the '
+          'trained one).')
 
 
 def band_label(edges: list[float], b: int) -> str:
@@ -319,7 +345,7 @@ def write_table(path: str, summary: dict) -> None:
            '(benchmarks/error_spectrum.py\'s docstring: `ours_vs_blur` is one evaluation '
            'against the exact blur, noise taken out; `blur_signal` is the blur\'s own content; '
            '"gain": one evaluation\'s gain on that content, 1 = its amplitude). nan: noise took '
-           'the estimate under zero.', '']
+           'the estimate under zero.' + copies_text(summary.get('copies', 1)), '']
   header = '| setting | blur px | part | all | ' + ' | '.join(
       band_label(edges, b) for b in range(len(edges) - 1)) + ' |'
   lines += [header, '|---|---:|---|---:|' + '---:|' * (len(edges) - 1)]
