@@ -404,6 +404,15 @@ def test_error_spectrum_recovers_each_error_from_the_four_renders():
   assert excess[4:].sum() > 0.9 * excess.sum()  # White detail: mostly above 0.1 cycle / px.
 
 
+def test_error_spectrum_keeps_one_evaluation_apart_per_pattern_copies():
+  # The Monte Carlo renders and the truth are shared; one evaluation at other copies is not.
+  assert error_spectrum.render_key('s2', 'ours', 1) == 's2/ours'
+  assert error_spectrum.render_key('s2', 'ours', 2) == 's2/ours_copies2'
+  assert error_spectrum.render_key('s2', 'mc', 2) == 's2/mc'
+  assert error_spectrum.copies_text(1) == ''
+  assert '2 pattern copies' in error_spectrum.copies_text(2)
+
+
 def test_error_spectrum_post_blur_widths_start_at_zero_and_name_the_flag(capsys):
   parser = argparse.ArgumentParser()
   assert error_spectrum.sigmas(parser, '2,0.5') == [0.0, 0.5, 2.0]
