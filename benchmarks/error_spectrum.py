@@ -91,26 +91,34 @@ def radial_cross_power(a: np.ndarray, b: np.ndarray, edges: tuple = BAND_EDGES) 
   """Cross-power per radial band [B] of images a, b [..., H, W, C]: `radial_power` with
   Re(FFT(a) conj FFT(b)) for |FFT|^2 (the band's share of mean(a * b)). Noise in b that is
   independent of a averages out of it."""
+  power = cross_spectrum(a, b)
+  height, width = power.shape
+  return np.bincount(band_of_frequencies(height, width, edges).ravel(), weights=power.ravel(),
+                     minlength=len(edges) - 1)
+
+
+def cross_spectrum(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+  """[H, W] Re(FFT(a) conj FFT(b)) of images a, b [..., H, W, C] under `hann_window`, averaged
+  over the leading dimensions and channels, in numpy's frequency order, scaled so that it sums
+  to the windowed images' mean(a * b)."""
   a, b = (np.asarray(x, np.float64) for x in (a, b))
   height, width = a.shape[-3:-1]
   window = hann_window(height, width)
   fa, fb = (np.fft.fft2(x * window, axes=(-3, -2)) for x in (a, b))
   spectrum = np.real(fa * np.conj(fb)) / (height * width)**2
-  power = spectrum.reshape((-1, height, width, a.shape[-1])).mean(axis=(0, 3))   # [H, W]
-  return np.bincount(band_of_frequencies(height, width, edges).ravel(), weights=power.ravel(),
-                     minlength=len(edges) - 1)
+  return spectrum.reshape((-1, height, width, a.shape[-1])).mean(axis=(0, 3))
 
 
 def power_map(images: np.ndarray) -> np.ndarray:
-  """[H, W] the windowed |FFT|^2 of images [..., H, W, C] (each a difference of renders),
-  averaged over the leading dimensions and channels, zero frequency at the centre: the 2-D
-  spectrum that `radial_power` sums by radius (its direction shows, e.g., along or across a
-  motion streak)."""
-  x = np.asarray(images, np.float64)
-  height, width = x.shape[-3:-1]
-  spectrum = np.abs(np.fft.fft2(x * hann_window(height, width), axes=(-3, -2)))**2
-  power = spectrum.reshape((-1, height, width, x.shape[-1])).mean(axis=(0, 3))
-  return np.fft.fftshift(power / (height * width)**2)
+  """[H, W] the windowed power spectrum of images [..., H, W, C] (each a difference of renders;
+  `cross_spectrum` with itself), zero frequency at the centre: the 2-D spectrum that
+  `radial_power` sums by radius (its direction shows, e.g., along or across a motion streak)."""
+  return np.fft.fftshift(cross_spectrum(images, images))
+
+
+def centred(images: np.ndarray) -> np.ndarray:
+  """Images [..., H, W, C] less each one's mean colour: their content, without its mean."""
+  return images - images.mean(axis=(-3, -2), keepdims=True)
 
 
 def band_of_frequencies(height: int, width: int, edges: tuple = BAND_EDGES) -> np.ndarray:
@@ -134,7 +142,6 @@ def spectra(ours: np.ndarray, mc: np.ndarray, mc_other: np.ndarray, truth: np.nd
   """The band powers [B] of `PARTS` (module docstring) from float sRGB renders [V, H, W, 3]: one
   evaluation, two Monte Carlo renders with other samples, the ground truth."""
   noise = radial_power(mc - mc_other) / 2
-  centred = lambda x: x - x.mean(axis=(-3, -2), keepdims=True)
   return {'ours_vs_mc': radial_power(ours - mc), 'mc_noise': noise,
           'ours_vs_blur': radial_power(ours - mc) - noise,
           'blur_vs_truth': radial_power(mc - truth) - noise,
@@ -180,7 +187,7 @@ def setting_row(name: str, blur: float, ours: np.ndarray, mc: np.ndarray, mc_oth
   noise = mse(mc, mc_other) / 2
   totals = {'ours_vs_mc': mse(ours, mc), 'mc_noise': noise,
             'ours_vs_blur': mse(ours, mc) - noise, 'blur_vs_truth': mse(mc, truth) - noise,
-            'blur_signal': mse(mc, mc.mean(axis=(-3, -2), keepdims=True)) - noise}
+            'blur_signal': float(np.mean(centred(mc)**2)) - noise}
   return {'setting': name, 'blur_px': blur,
           'bands': {part: power.tolist() for part, power in bands.items()},
           'gain': band_gains(bands).tolist(),
@@ -196,8 +203,7 @@ def spectrum_maps(ours: np.ndarray, mc: np.ndarray, mc_other: np.ndarray
   """2-D spectra [H, W] (`power_map`) of one evaluation's error against the blur and of the
   blur's own content, each less Monte Carlo's noise, from float sRGB renders [V, H, W, 3]."""
   noise = power_map(mc - mc_other) / 2
-  return (power_map(ours - mc) - noise,
-          power_map(mc - mc.mean(axis=(-3, -2), keepdims=True)) - noise)
+  return power_map(ours - mc) - noise, power_map(centred(mc)) - noise
 
 
 def write_spectrum_maps(path: str, title: str, maps: list[tuple[str, np.ndarray, np.ndarray]]
