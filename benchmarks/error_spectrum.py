@@ -101,12 +101,13 @@ def cross_spectrum(a: np.ndarray, b: np.ndarray) -> np.ndarray:
   """[H, W] Re(FFT(a) conj FFT(b)) of images a, b [..., H, W, C] under `hann_window`, averaged
   over the leading dimensions and channels, in numpy's frequency order, scaled so that it sums
   to the windowed images' mean(a * b)."""
-  a, b = (np.asarray(x, np.float64) for x in (a, b))
-  height, width = a.shape[-3:-1]
+  height, width = np.shape(a)[-3:-1]
   window = hann_window(height, width)
-  fa, fb = (np.fft.fft2(x * window, axes=(-3, -2)) for x in (a, b))
+  transform = lambda x: np.fft.fft2(np.asarray(x, np.float64) * window, axes=(-3, -2))
+  fa = transform(a)
+  fb = fa if b is a else transform(b)  # A power spectrum: one transform.
   spectrum = np.real(fa * np.conj(fb)) / (height * width)**2
-  return spectrum.reshape((-1, height, width, a.shape[-1])).mean(axis=(0, 3))
+  return spectrum.reshape((-1, height, width, fa.shape[-1])).mean(axis=(0, 3))
 
 
 def power_map(images: np.ndarray) -> np.ndarray:
@@ -138,14 +139,22 @@ def band_shares(height: int, width: int, edges: tuple = BAND_EDGES) -> np.ndarra
   return counts / counts.sum()
 
 
+def split_errors(power, ours: np.ndarray, mc: np.ndarray, mc_other: np.ndarray,
+                 truth: np.ndarray) -> dict:
+  """`PARTS` (module docstring) measured by `power` (a difference of renders -> its power: a
+  mean square, band powers or a 2-D spectrum) from float sRGB renders [V, H, W, 3]: one
+  evaluation, two Monte Carlo renders with other samples, the ground truth. Monte Carlo's noise
+  is half the power of M - M' and comes out of each part that holds one Monte Carlo render."""
+  noise = power(mc - mc_other) / 2
+  ours_vs_mc = power(ours - mc)
+  return {'ours_vs_mc': ours_vs_mc, 'mc_noise': noise, 'ours_vs_blur': ours_vs_mc - noise,
+          'blur_vs_truth': power(mc - truth) - noise, 'blur_signal': power(centred(mc)) - noise}
+
+
 def spectra(ours: np.ndarray, mc: np.ndarray, mc_other: np.ndarray, truth: np.ndarray) -> dict:
-  """The band powers [B] of `PARTS` (module docstring) from float sRGB renders [V, H, W, 3]: one
-  evaluation, two Monte Carlo renders with other samples, the ground truth."""
-  noise = radial_power(mc - mc_other) / 2
-  return {'ours_vs_mc': radial_power(ours - mc), 'mc_noise': noise,
-          'ours_vs_blur': radial_power(ours - mc) - noise,
-          'blur_vs_truth': radial_power(mc - truth) - noise,
-          'blur_signal': radial_power(centred(mc)) - noise,
+  """The band powers [B] of `PARTS` (`split_errors`) and one evaluation's cross-power with
+  Monte Carlo (`ours_with_blur`, for `band_gains`)."""
+  return {**split_errors(radial_power, ours, mc, mc_other, truth),
           'ours_with_blur': radial_cross_power(centred(ours), centred(mc))}
 
 
@@ -174,36 +183,29 @@ def psnr_of_mse(mse: float) -> float:
   return float(image.mse_to_psnr(mse))
 
 
-def float_srgb(linear: np.ndarray) -> np.ndarray:
-  return image.linear_to_srgb(np.clip(np.asarray(linear, np.float64), 0.0, 1.0))
-
-
 def setting_row(name: str, blur: float, ours: np.ndarray, mc: np.ndarray, mc_other: np.ndarray,
                 truth: np.ndarray, post_blur: list[float]) -> dict:
   """A setting's spectra, their totals as PSNRs (from the pixels' mean squared errors, split as
   the spectra are), and the post-blur scores, from float sRGB renders [V, H, W, 3]."""
   bands = spectra(ours, mc, mc_other, truth)
-  mse = lambda a, b: float(np.mean((a - b)**2))
-  noise = mse(mc, mc_other) / 2
-  totals = {'ours_vs_mc': mse(ours, mc), 'mc_noise': noise,
-            'ours_vs_blur': mse(ours, mc) - noise, 'blur_vs_truth': mse(mc, truth) - noise,
-            'blur_signal': float(np.mean(centred(mc)**2)) - noise}
+  mean_square = lambda x: float(np.mean(x**2))
+  totals = split_errors(mean_square, ours, mc, mc_other, truth)
+  post_blurred = {s: gaussian_blur(ours, s) for s in post_blur}
   return {'setting': name, 'blur_px': blur,
           'bands': {part: power.tolist() for part, power in bands.items()},
           'gain': band_gains(bands).tolist(),
           'psnr': {part: psnr_of_mse(total) for part, total in totals.items()},
-          'post_blur': [{'sigma_px': s, 'vs_truth': psnr_of_mse(mse(gaussian_blur(ours, s),
-                                                                    truth)),
-                         'vs_mc': psnr_of_mse(mse(gaussian_blur(ours, s), mc))}
-                        for s in post_blur]}
+          'post_blur': [{'sigma_px': s, 'vs_truth': psnr_of_mse(mean_square(blurred - truth)),
+                         'vs_mc': psnr_of_mse(mean_square(blurred - mc))}
+                        for s, blurred in post_blurred.items()]}
 
 
-def spectrum_maps(ours: np.ndarray, mc: np.ndarray, mc_other: np.ndarray
+def spectrum_maps(ours: np.ndarray, mc: np.ndarray, mc_other: np.ndarray, truth: np.ndarray
                   ) -> tuple[np.ndarray, np.ndarray]:
   """2-D spectra [H, W] (`power_map`) of one evaluation's error against the blur and of the
   blur's own content, each less Monte Carlo's noise, from float sRGB renders [V, H, W, 3]."""
-  noise = power_map(mc - mc_other) / 2
-  return power_map(ours - mc) - noise, power_map(centred(mc)) - noise
+  parts = split_errors(power_map, ours, mc, mc_other, truth)
+  return parts['ours_vs_blur'], parts['blur_signal']
 
 
 def write_spectrum_maps(path: str, title: str, maps: list[tuple[str, np.ndarray, np.ndarray]]
@@ -229,9 +231,8 @@ def error_maps(ours: np.ndarray, mc: np.ndarray, mc_other: np.ndarray
                ) -> list[tuple[np.ndarray, str]]:
   """Tiles of one view (float sRGB [H, W, 3]): one evaluation, Monte Carlo, |ours - MC| and one
   Monte Carlo render's noise |M - M'| / sqrt 2, both magnified by `MAP_GAIN`."""
-  to_uint8 = lambda x: np.round(np.clip(x, 0, 1) * 255).astype(np.uint8)
-  magnified = lambda d: to_uint8(MAP_GAIN * np.abs(d))
-  return [(to_uint8(ours), 'one evaluation'), (to_uint8(mc), 'Monte Carlo'),
+  magnified = lambda d: image.quantize_unit(MAP_GAIN * np.abs(d))
+  return [(image.quantize_unit(ours), 'one evaluation'), (image.quantize_unit(mc), 'Monte Carlo'),
           (magnified(ours - mc), f'|ours - MC| x{MAP_GAIN:g}'),
           (magnified((mc - mc_other) / np.sqrt(2)), f'MC noise x{MAP_GAIN:g}')]
 
@@ -292,13 +293,13 @@ def main() -> None:
         kept[key] = renderers[part]()
         if args.renders:
           save_renders(args.renders, kept)
-    ours, mc, mc_other, truth = (float_srgb(kept[keys[part]]) for part in RENDERS)
+    ours, mc, mc_other, truth = (image.clipped_srgb(kept[keys[part]]) for part in RENDERS)
     rows.append(setting_row(setting['name'], blur_quality.blur_px(setting), ours, mc, mc_other,
                             truth, post_blur))
     print(json.dumps({'setting': setting['name'], 'psnr': rows[-1]['psnr']}), flush=True)
     tiles.extend((t, f'{setting["name"]}: {label}')
                  for t, label in error_maps(ours[0], mc[0], mc_other[0]))
-    spectra_2d.append((setting['name'], *spectrum_maps(ours, mc, mc_other)))
+    spectra_2d.append((setting['name'], *spectrum_maps(ours, mc, mc_other, truth)))
   summary = {'name': args.name, 'configs': args.gin_configs, 'bindings': args.gin_bindings,
              'filter': args.filter, 'mc': args.mc, 'views': views, 'step': step,
              'copies': args.copies,

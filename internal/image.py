@@ -41,10 +41,19 @@ def srgb_to_linear(srgb: Array) -> Array:
   return xnp.where(srgb <= _SRGB_THRESHOLD_ENCODED, small, large)
 
 
+def clipped_srgb(linear: np.ndarray) -> np.ndarray:
+  """Linear radiance [..., 3] clipped to [0, 1] and sRGB-encoded, float64 (unquantised)."""
+  return linear_to_srgb(np.clip(np.asarray(linear, np.float64), 0.0, 1.0))
+
+
+def quantize_unit(values: np.ndarray) -> np.ndarray:
+  """Values in [0, 1] (clipped) -> uint8 0..255, rounded."""
+  return np.round(np.clip(values, 0.0, 1.0) * 255.0).astype(np.uint8)
+
+
 def quantize_srgb(linear: np.ndarray) -> np.ndarray:
   """Linear radiance [..., 3] -> 8-bit sRGB as uint8, the form images are judged in."""
-  srgb = linear_to_srgb(np.clip(np.asarray(linear, np.float64), 0.0, 1.0))
-  return np.round(np.clip(srgb, 0.0, 1.0) * 255.0).astype(np.uint8)
+  return quantize_unit(clipped_srgb(linear))
 
 
 def mse_to_psnr(mse: Array) -> Array:

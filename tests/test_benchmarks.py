@@ -356,7 +356,11 @@ def test_radial_power_sums_to_the_mean_squared_error_and_is_flat_for_white_noise
   assert power.sum() == pytest.approx(np.mean(windowed**2), rel=1e-9)  # Parseval.
   assert power.sum() == pytest.approx(np.mean(noise**2), rel=0.05)  # Stationary: its power.
   shares = error_spectrum.band_shares(48, 64)
-  assert shares.sum() == pytest.approx(1.0)
+  # Inside the Nyquist radius a band's share is its annulus's area in the unit square of
+  # frequencies (to the grid's counting, finer for a larger image).
+  edges = np.asarray(error_spectrum.BAND_EDGES[:10])
+  annuli = np.pi * np.diff(edges**2)
+  np.testing.assert_allclose(error_spectrum.band_shares(512, 512)[2:9], annuli[2:], rtol=0.02)
   # White: each band holds its share of the frequencies (the lowest bands hold too few of them
   # for a steady estimate).
   np.testing.assert_allclose(power[4:] / shares[4:], np.mean(noise**2), rtol=0.15)
