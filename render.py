@@ -331,8 +331,16 @@ def contact_sheet(frames: list[np.ndarray], labels: list[str], columns: int = 6,
   return np.concatenate(rows, axis=0)
 
 
+# zlib level 6 (zlib's own default), not OpenCV's: contact sheets of magnified tiles come out
+# about 3x smaller (benchmarks/results keeps them in git, and the device tool carries at most
+# 64 MiB of the tree), for 0.24 s per 800 x 800 photograph (0.03 at OpenCV's default).
+PNG_COMPRESSION = 6
+
+
 def write_png(path: str, frame: np.ndarray) -> None:
-  ok, data = cv2.imencode('.png', cv2.cvtColor(frame, cv2.COLOR_RGB2BGR))
+  """Writes an RGB uint8 frame [H, W, 3] as a PNG, atomically."""
+  ok, data = cv2.imencode('.png', cv2.cvtColor(frame, cv2.COLOR_RGB2BGR),
+                          [cv2.IMWRITE_PNG_COMPRESSION, PNG_COMPRESSION])
   if not ok:
     raise RuntimeError(f'PNG encoding failed for {path}')
   cli.write_bytes_atomic(path, data.tobytes())

@@ -35,12 +35,14 @@ all registered images (so every split shares one frame).
 import dataclasses
 import json
 import os
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import cv2
 import jax
 import numpy as np
-import pycolmap
+
+if TYPE_CHECKING:
+  import pycolmap  # For annotations; `_load_colmap` imports it: Blender scenes do not need it.
 
 from internal import camera_utils
 from internal import image as image_lib
@@ -355,7 +357,7 @@ def _load_blender(
 # COLMAP.
 
 
-def _colmap_camera(camera: pycolmap.Camera, path: str) -> tuple[np.ndarray, np.ndarray]:
+def _colmap_camera(camera: 'pycolmap.Camera', path: str) -> tuple[np.ndarray, np.ndarray]:
   """(fx, fy, cx, cy) [4] and OpenCV (k1, k2, p1, p2) [4] of a COLMAP camera."""
   model = camera.model.name
   if model not in _COLMAP_MODELS:
@@ -404,6 +406,7 @@ def _load_colmap(
     raise FilteredNerfError(
         f'{sparse_dir}: COLMAP model directory does not exist (expected sparse/0 with '
         f'cameras.bin, images.bin, points3D.bin)')
+  import pycolmap  # Here, not above: only COLMAP scenes need it.
   try:
     model = pycolmap.Reconstruction(sparse_dir)
   except ValueError as e:

@@ -1,0 +1,118 @@
+"""benchmarks/long_run.py: the speed it plans with, the schedule it picks, a plan reused only with
+the flags it was made with, its table and its bundle; and (slow) the whole run through
+benchmarks/gpu_long_run.sh, as a GPU machine would run it, on the bundled scene with a
+debug-sized lens model."""
+
+import argparse
+import json
+import os
+import shutil
+import subprocess
+import sys
+import tarfile
+
+import pytest
+
+REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, os.path.join(REPO, 'benchmarks'))
+import long_run  # noqa: E402
+
+
+def interval(step: int, steps_per_second: float) -> dict:
+  return {'step': step, 'steps_per_second': steps_per_second, 'loss': 0.0}
+
+
+def test_the_speed_leaves_out_the_first_interval_and_weighs_intervals_by_their_time():
+  records = [interval(100, 1.0), {'step': 100, 'test_psnr': 20.0},  # Compiled, then evaluated.
+             interval(200, 10.0), interval(300, 20.0)]
+  # 200 steps in 100 / 10 + 100 / 20 = 15 s (the mean of the two speeds would say 15).
+  assert long_run.speed_after_compilation(records) == pytest.approx(200 / 15)
+  with pytest.raises(SystemExit, match='at least 2'):
+    long_run.speed_after_compilation(records[:2])
+
+
+def test_the_plan_takes_the_longest_doubling_that_fits():
+  # 20,000 steps at 100 steps/s: 200 s, 220 s (3.67 minutes) with the overhead.
+  one = 20000 / 100 * long_run.OVERHEAD / 60
+  assert long_run.plan_schedule(20000, 100.0, 2 * one + 0.01, 6) == 2
+  assert long_run.plan_schedule(20000, 100.0, 2 * one - 0.01, 6) == 1
+  assert long_run.plan_schedule(20000, 100.0, 100 * one, 6) == 64
+  assert long_run.plan_schedule(20000, 100.0, 100 * one, 3) == 8
+  with pytest.raises(SystemExit, match='would take 3.7 minutes'):
+    long_run.plan_schedule(20000, 100.0, 3.0, 6)
+
+
+def flags(**changes) -> argparse.Namespace:
+  values = dict(gin_configs=['configs/debug.gin'], gin_bindings=[], minutes=5.0,
+                probe_steps=400, max_doublings=6, name='t')
+  values.update(changes)
+  return argparse.Namespace(**values)
+
+
+def test_a_plan_is_reused_with_its_own_flags_only(tmp_path, monkeypatch):
+  monkeypatch.setattr(long_run, 'run_dir', lambda name: str(tmp_path / name))
+  probes = []
+  monkeypatch.setattr(long_run, 'make_plan', lambda args, env: probes.append(1) or {
+      'flags': long_run.plan_flags(args), 'max_steps': 80})
+  first = long_run.load_or_make_plan(flags(), {})
+  assert probes == [1] and json.load(open(tmp_path / 't' / 'plan.json')) == first
+  assert long_run.load_or_make_plan(flags(), {}) == first and probes == [1]  # Not probed again.
+  with pytest.raises(SystemExit, match='--fresh'):
+    long_run.load_or_make_plan(flags(minutes=9.0), {})
+
+
+def test_the_table_gives_one_evaluation_minus_monte_carlo_on_the_same_views(tmp_path):
+  quality = {'settings': [{'setting': 's2', 'blur_px': 4.5, 'ours': {'psnr': 37.0},
+                           'monte_carlo': {'16': {'psnr': 36.0, 'views': 8},
+                                           '256': {'psnr': 40.0, 'views': 1,
+                                                   'ours_psnr_same_views': 37.5}}}]}
+  settings = long_run.scored_settings(quality)
+  assert settings[0]['monte_carlo']['16']['ours_same_views'] == 37.0
+  summary = {'name': 'n', 'machine': 'm', 'train_minutes': 3.0, 'steps_per_second': 99.0,
+             'final_test_psnr': 40.0, 'settings': settings, 'results': ['n_quality.json'],
+             'plan': {'factor': 4, 'max_steps': 80000, 'probe_steps_per_second': 100.0,
+                      'predicted_train_minutes': 2.9,
+                      'flags': {'gin_configs': ['c.gin'], 'gin_bindings': []}}}
+  long_run.write_table(str(tmp_path / 't.md'), summary)
+  rows = [line for line in open(tmp_path / 't.md') if line.startswith('| s2')]
+  assert rows == ['| s2 | 4.5 | 37.00 | 16 | 8 | 36.00 | +1.00 |\n',
+                  '| s2 | 4.5 | 37.50 | 256 | 1 | 40.00 | -2.50 |\n']
+
+
+def test_the_bundle_keeps_paths_relative_to_the_repository(tmp_path):
+  files = [os.path.join(REPO, 'README.md'), os.path.join(REPO, 'configs', 'debug.gin')]
+  path = str(tmp_path / 'b.tar.gz')
+  long_run.bundle(path, files)
+  with tarfile.open(path) as tar:
+    assert tar.getnames() == ['README.md', 'configs/debug.gin']
+    assert tar.extractfile('configs/debug.gin').read() == open(files[1], 'rb').read()
+  assert os.listdir(tmp_path) == ['b.tar.gz']  # No partial file left.
+
+
+@pytest.mark.slow
+def test_a_long_run_of_a_debug_lens_model_plans_trains_scores_and_bundles(tmp_path):
+  name = f'pytest_long_run_{os.getpid()}'
+  out = tmp_path / 'out'
+  command = ['bash', os.path.join(REPO, 'benchmarks', 'gpu_long_run.sh'), str(out),
+             '--gin_configs=configs/debug.gin', '--gin_configs=configs/filters/lens.gin',
+             '--minutes', '1', '--probe_steps', '20', '--max_doublings', '1', '--mc', '2',
+             '--settings', 'dof_gauss_s2', '--spectrum_settings', 'dof_gauss_s2',
+             '--spectrum_mc', '4', '--ratio_rounds', '1', '--name', name]
+  try:
+    subprocess.run(command, check=True, cwd=tmp_path)  # The script finds the repository.
+    summary = json.load(open(os.path.join(long_run.RESULTS, f'{name}_long_run.json')))
+    # debug.gin's 40 steps at hundreds of steps/s fit a minute twice over.
+    assert summary['plan']['factor'] == 2 and summary['plan']['max_steps'] == 80
+    assert [r['setting'] for r in summary['settings']] == ['dof_gauss_s2']
+    assert open(out / 'log.txt').read().startswith('jax ')  # What JAX runs on, first.
+    with tarfile.open(out / 'long_run.tar.gz') as tar:
+      names = set(tar.getnames())
+    assert {f'benchmarks/results/{name}_{part}' for part in (
+        'long_run.json', 'long_run.md', 'quality.json', 'quality_views.png', 'spectrum.json',
+        'spectrum_maps.png', 'train_curve.png')} <= names
+    assert f'runs/long_{name}/train/metrics.jsonl' in names
+  finally:
+    for f in os.listdir(long_run.RESULTS):
+      if f.startswith(name + '_'):
+        os.remove(os.path.join(long_run.RESULTS, f))
+    shutil.rmtree(os.path.join(REPO, 'runs', f'long_{name}'), ignore_errors=True)
