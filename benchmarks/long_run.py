@@ -11,19 +11,23 @@ further (docs/depth_of_field.md): what a whole longer schedule gives is measured
 can train one. In order, each step a process of its own (train.py and the benchmarks):
 
 1. Probe: trains --probe_steps steps from scratch (runs/long_<name>/probe, deleted first) and
-   takes the mean steps/s of its metrics intervals after the first (which holds the compilation).
+   takes its speed over its metrics intervals after the first (which holds the compilation),
+   and as its start whatever else the probe took (process, data, compilation, its checkpoint).
 2. Plan: the config's own Config.max_steps times 2^k, the largest k <= --max_doublings whose
-   predicted training time fits --minutes (`plan_schedule`); none fits: it stops and says how
-   long the config's own schedule would take. The plan goes to runs/long_<name>/plan.json, and a
-   rerun with the same flags reuses it without probing, so that train.py resumes an interrupted
-   run from its newest checkpoint (other flags: it stops; --fresh starts over).
+   predicted training time (the start, and the steps at the probe's speed times `OVERHEAD`)
+   fits --minutes (`plan_schedule`); none fits: it stops and says how long the config's own
+   schedule would take. The plan goes to runs/long_<name>/plan.json, and a rerun with the same
+   flags on the same machine reuses it without probing, so that train.py resumes an interrupted
+   run from its newest checkpoint (other flags: it stops; --fresh starts over). A new plan is
+   refused while results/ holds files of its name.
 3. Trains the planned schedule (runs/long_<name>/train: the learning rate decays over all of
    it; `TEST_POINTS` test-set evaluations and as many checkpoints).
 4. Scores the last checkpoint: train_curve.py (results/<name>_train_curve: test PSNR against
    time), blur_quality.py (<name>_quality: one evaluation and Monte Carlo --mc through the same
    model against the ground truth, --mc_large_views views for N >= 64) and, unless
-   --spectrum_settings is '', error_spectrum.py (<name>_spectrum: where one evaluation's error
-   against its own blur lies, first view, Monte Carlo --spectrum_mc).
+   --no_spectrum, error_spectrum.py (<name>_spectrum: where one evaluation's error against its
+   own blur lies, first view, Monte Carlo --spectrum_mc, on --spectrum_settings, by default
+   --settings). Named settings are checked against the scene before anything is trained.
 5. Writes results/<name>_long_run.json and .md (the plan, the measured speeds, one evaluation
    against Monte Carlo per setting), and with --bundle PATH one .tar.gz of every results/ file of
    this name and the run's metrics.jsonl, config.gin and plan.json: one file to copy back from a
@@ -37,6 +41,7 @@ and the training compile their steps apart (the schedule's length is a constant 
 import argparse
 import json
 import os
+import re
 import shlex
 import shutil
 import subprocess
@@ -48,6 +53,7 @@ import benchmark_io
 import blur_quality
 from internal import cli
 from internal import configs
+from internal import datasets
 from internal import evaluation
 
 REPO, RESULTS = benchmark_io.REPO, benchmark_io.RESULTS
@@ -73,18 +79,23 @@ def speed_after_compilation(records: list[dict]) -> float:
   return sum(steps) / seconds
 
 
-def plan_schedule(base_steps: int, steps_per_second: float, minutes: float,
-                  max_doublings: int) -> int:
-  """The largest factor 2^k (k = 0 .. max_doublings) whose schedule, base_steps * 2^k steps at
-  steps_per_second (times `OVERHEAD`), trains within `minutes`; exits if not even 2^0 does."""
-  def predicted_minutes(factor: int) -> float:
-    return base_steps * factor / steps_per_second * OVERHEAD / 60
+def predicted_minutes(steps: int, steps_per_second: float, startup_seconds: float) -> float:
+  """Predicted training time of `steps`: the startup (process, compilation) and the steps at the
+  probe's speed times `OVERHEAD`."""
+  return (startup_seconds + steps / steps_per_second * OVERHEAD) / 60
 
-  fitting = [2**k for k in range(max_doublings + 1) if predicted_minutes(2**k) <= minutes]
+
+def plan_schedule(base_steps: int, steps_per_second: float, startup_seconds: float,
+                  minutes: float, max_doublings: int) -> int:
+  """The largest factor 2^k (k = 0 .. max_doublings) whose schedule of base_steps * 2^k steps
+  trains within `minutes` (`predicted_minutes`); exits if not even 2^0 does."""
+  fitting = [2**k for k in range(max_doublings + 1)
+             if predicted_minutes(base_steps * 2**k, steps_per_second, startup_seconds) <= minutes]
   if not fitting:
     raise SystemExit(
         f'--minutes {minutes:g}: the config\'s own schedule ({base_steps} steps at '
-        f'{steps_per_second:.1f} steps/s) would take {predicted_minutes(1):.1f} minutes')
+        f'{steps_per_second:.1f} steps/s, {startup_seconds:.0f} s to start) would take '
+        f'{predicted_minutes(base_steps, steps_per_second, startup_seconds):.1f} minutes')
   return fitting[-1]
 
 
@@ -110,9 +121,8 @@ def read_metrics(path: str) -> list[dict]:
     return [json.loads(line) for line in f if line.strip()]
 
 
-def make_plan(args: argparse.Namespace, env: dict) -> dict:
+def make_plan(args: argparse.Namespace, config: configs.Config, env: dict) -> dict:
   """Probes the config's speed and plans the schedule (steps 1 and 2 of the module)."""
-  base_steps = configs.load_config(args.gin_configs, args.gin_bindings).max_steps
   probe_dir = os.path.join(run_dir(args.name), 'probe')
   shutil.rmtree(probe_dir, ignore_errors=True)
   started = time.perf_counter()
@@ -121,13 +131,18 @@ def make_plan(args: argparse.Namespace, env: dict) -> dict:
                            f'Config.print_every = {max(1, args.probe_steps // 4)}',
                            'Config.eval_every = 0',
                            f'Config.checkpoint_every = {args.probe_steps}']), env)
+  probe_seconds = time.perf_counter() - started
   speed = speed_after_compilation(read_metrics(os.path.join(probe_dir, 'metrics.jsonl')))
-  factor = plan_schedule(base_steps, speed, args.minutes, args.max_doublings)
+  # What the probe spent beyond its steps (process start, data, compilation, its checkpoint):
+  # the training run spends it again.
+  startup = max(0.0, probe_seconds - args.probe_steps / speed)
+  factor = plan_schedule(config.max_steps, speed, startup, args.minutes, args.max_doublings)
   shutil.rmtree(probe_dir)
-  return {'flags': plan_flags(args), 'base_steps': base_steps, 'factor': factor,
-          'max_steps': base_steps * factor, 'probe_steps_per_second': speed,
-          'probe_seconds': time.perf_counter() - started,
-          'predicted_train_minutes': base_steps * factor / speed * OVERHEAD / 60}
+  max_steps = config.max_steps * factor
+  return {'flags': plan_flags(args), 'base_steps': config.max_steps, 'factor': factor,
+          'max_steps': max_steps, 'probe_steps_per_second': speed,
+          'probe_seconds': probe_seconds, 'startup_seconds': startup,
+          'predicted_train_minutes': predicted_minutes(max_steps, speed, startup)}
 
 
 def plan_flags(args: argparse.Namespace) -> dict:
@@ -137,7 +152,9 @@ def plan_flags(args: argparse.Namespace) -> dict:
           'max_doublings': args.max_doublings}
 
 
-def load_or_make_plan(args: argparse.Namespace, env: dict) -> dict:
+def load_or_make_plan(args: argparse.Namespace, config: configs.Config, env: dict) -> dict:
+  """runs/long_<name>/plan.json if it was made with these flags (a rerun resumes it), else a
+  new plan (`make_plan`), refused where results/ already holds files of this name."""
   path = os.path.join(run_dir(args.name), 'plan.json')
   if os.path.isfile(path):
     with open(path) as f:
@@ -147,7 +164,11 @@ def load_or_make_plan(args: argparse.Namespace, env: dict) -> dict:
                        'or with --fresh to start over')
     print(f'{path}: resuming the planned {plan["max_steps"]} steps', flush=True)
     return plan
-  plan = make_plan(args, env)
+  earlier = result_files(args.name)
+  if earlier:
+    raise SystemExit(f'{RESULTS}: already holds results of --name {args.name} '
+                     f'({", ".join(earlier)}); choose another name or delete them')
+  plan = make_plan(args, config, env)
   cli.write_text_atomic(path, json.dumps(plan, indent=2))
   return plan
 
@@ -165,18 +186,40 @@ def scored_settings(quality: dict) -> list[dict]:
   return rows
 
 
+def summarize(name: str, plan: dict, records: list[dict], quality: dict) -> dict:
+  """The run's summary from its plan, its training's metrics.jsonl records and its
+  blur_quality summary."""
+  intervals = [r for r in records if 'steps_per_second' in r]
+  # From the start of the first step (its interval's end less its seconds) to the last record:
+  # compilation, evaluations and checkpoints included, the process's start before it not.
+  loop_start = intervals[0]['time'] - intervals[0]['train_seconds']
+  return {
+      'name': name,
+      # The scoring process's: this one leaves the accelerator to its children (JAX would take
+      # most of a GPU's memory on first use).
+      'machine': quality['machine'],
+      'plan': plan,
+      'train_wall_minutes': (records[-1]['time'] - loop_start) / 60,
+      'steps_per_second': speed_after_compilation(records),
+      'final_test_psnr': [r for r in records if 'test_psnr' in r][-1]['test_psnr'],
+      'settings': scored_settings(quality),
+      'results': sorted(set(result_files(name)) | {f'{name}_long_run.json',
+                                                   f'{name}_long_run.md'}),
+  }
+
+
 def write_table(path: str, summary: dict) -> None:
   plan = summary['plan']
   lines = [f'# {summary["name"]}: a {plan["factor"]}x schedule ({plan["max_steps"]} steps), '
            'scored', '',
            f'{" ".join(plan["flags"]["gin_configs"] + plan["flags"]["gin_bindings"])}; '
            f'{summary["machine"]}. Probe {plan["probe_steps_per_second"]:.1f} steps/s; trained '
-           f'{summary["train_minutes"]:.1f} minutes, its compilation included (predicted '
-           f'{plan["predicted_train_minutes"]:.1f}; {summary["steps_per_second"]:.1f} steps/s '
-           'after the first metrics interval); last test PSNR '
-           f'{summary["final_test_psnr"]:.2f} dB. PSNR (dB, 8-bit sRGB) against the ground '
-           'truth; "gap": one evaluation minus Monte Carlo N on the views both scored. Files: '
-           + ', '.join(f'`{f}`' for f in summary['results']) + '.', '',
+           f'in {summary["train_wall_minutes"]:.1f} minutes from its first step (predicted '
+           f'{plan["predicted_train_minutes"]:.1f} with the start; '
+           f'{summary["steps_per_second"]:.1f} steps/s after the first metrics interval); last '
+           f'test PSNR {summary["final_test_psnr"]:.2f} dB. PSNR (dB, 8-bit sRGB) against the '
+           'ground truth; "gap": one evaluation minus Monte Carlo N on the views both scored. '
+           'Files: ' + ', '.join(f'`{f}`' for f in summary['results']) + '.', '',
            '| setting | blur px | ours | MC N | views | MC | gap |', '|---|---:|---:|---:|---:|'
            '---:|---:|']
   for row in summary['settings']:
@@ -202,10 +245,16 @@ def bundle(path: str, files: list[str]) -> None:
   os.replace(partial, path)
 
 
+def multiple_of(steps: int, unit: int) -> int:
+  """`steps` rounded down to a multiple of `unit`, at least `unit`."""
+  return max(unit, steps // unit * unit)
+
+
 def main() -> None:
   parser = blur_quality.blur_parser(__doc__)
   parser.add_argument('--minutes', type=float, required=True,
-                      help='training time budget (the probe and the scoring come on top)')
+                      help='training time budget, its start included (the probe before it and '
+                      'the scoring after it come on top)')
   parser.add_argument('--probe_steps', type=int, default=400)
   parser.add_argument('--max_doublings', type=int, default=6)
   parser.add_argument('--mc', default='16,256', help="blur_quality.py's --mc")
@@ -213,66 +262,64 @@ def main() -> None:
                       help="blur_quality.py's --mc_large_views (views scored for N >= 64)")
   parser.add_argument('--ratio_rounds', type=int, default=evaluation.RATIO_ROUNDS,
                       help="blur_quality.py's --ratio_rounds (of the time ratio to a sharp render)")
-  parser.add_argument('--spectrum_settings', default='dof_gauss_s2,dof_gauss_s5',
-                      help="error_spectrum.py's --settings ('': no spectrum)")
+  parser.add_argument('--spectrum_settings', default=None,
+                      help="error_spectrum.py's --settings (default: --settings)")
   parser.add_argument('--spectrum_mc', type=int, default=256,
                       help="error_spectrum.py's --mc (Monte Carlo samples per pixel)")
-  parser.add_argument('--fresh', action='store_true', help='delete an earlier run of this name')
+  parser.add_argument('--no_spectrum', action='store_true', help='skip error_spectrum.py')
+  parser.add_argument('--fresh', action='store_true',
+                      help='delete runs/long_<name> first (results/ files are never deleted)')
   parser.add_argument('--bundle', default='', help='also write this .tar.gz of the results')
   args = parser.parse_args()
   os.chdir(REPO)  # Paths below are relative to the repository, as its commands take them.
   if args.minutes <= 0 or args.probe_steps < 2 or args.max_doublings < 0:
     parser.error(f'--minutes > 0, --probe_steps >= 2, --max_doublings >= 0; got {args.minutes}, '
                  f'{args.probe_steps}, {args.max_doublings}')
+  if not re.fullmatch(r'[A-Za-z0-9_.-]+', args.name):
+    parser.error(f'--name: letters, digits, "_", "." and "-" only (it names files and a gin '
+                 f'string), got {args.name!r}')
+  spectrum_settings = args.settings if args.spectrum_settings is None else args.spectrum_settings
+  config = configs.load_config(args.gin_configs, args.gin_bindings)
+  # Named settings are checked now, not after the training.
+  scene = datasets.ground_truth_settings(config.data_dir)
+  for names in (args.settings, spectrum_settings):
+    blur_quality.select_settings(scene, names, config.data_dir)
   if args.fresh:
     shutil.rmtree(run_dir(args.name), ignore_errors=True)
   env = dict(os.environ, PYTHONPATH=os.pathsep.join(
       [REPO] + [p for p in os.environ.get('PYTHONPATH', '').split(os.pathsep) if p]),
-      JAX_COMPILATION_CACHE_DIR=os.path.join(run_dir(args.name), 'jax_cache'))
-  plan = load_or_make_plan(args, env)
+      JAX_COMPILATION_CACHE_DIR=os.path.abspath(os.path.join(run_dir(args.name), 'jax_cache')))
+  plan = load_or_make_plan(args, config, env)
 
   train_dir = os.path.join(run_dir(args.name), 'train')
-  every = max(1, plan['max_steps'] // TEST_POINTS)
+  # A multiple of the metrics interval, so that every interval holds print_every steps.
+  every = multiple_of(plan['max_steps'] // TEST_POINTS, config.print_every)
   trained = [f"Config.checkpoint_dir = '{train_dir}'", f'Config.max_steps = {plan["max_steps"]}',
              f'Config.eval_every = {every}', f'Config.checkpoint_every = {every}']
   run(train_command(args, trained), env)
 
   gin = ([f'--gin_configs={c}' for c in args.gin_configs]
          + [f'--gin_bindings={b}' for b in args.gin_bindings + trained])
-  blur = ['--filter', args.filter] + (['--settings', args.settings] if args.settings else [])
   benchmark = lambda script: [sys.executable, os.path.join(REPO, 'benchmarks', script)]
   metrics_path = os.path.join(train_dir, 'metrics.jsonl')
   run(benchmark('train_curve.py') + ['--metrics', metrics_path, '--name', args.name], env)
-  run(benchmark('blur_quality.py') + gin + blur + [
-      '--mc', args.mc, '--mc_large_views', str(args.mc_large_views),
-      '--ratio_rounds', str(args.ratio_rounds),
+  run(benchmark('blur_quality.py') + gin + [
+      '--filter', args.filter, '--settings', args.settings, '--mc', args.mc,
+      '--mc_large_views', str(args.mc_large_views), '--ratio_rounds', str(args.ratio_rounds),
       '--name', f'{args.name}_quality'], env)
-  if args.spectrum_settings:
-    run(benchmark('error_spectrum.py') + gin + ['--filter', args.filter, '--settings',
-                                                args.spectrum_settings, '--mc', str(args.spectrum_mc),
-                                                '--name', f'{args.name}_spectrum'], env)
+  if not args.no_spectrum:
+    run(benchmark('error_spectrum.py') + gin + [
+        '--filter', args.filter, '--settings', spectrum_settings, '--mc', str(args.spectrum_mc),
+        '--name', f'{args.name}_spectrum'], env)
 
-  records = read_metrics(metrics_path)
-  intervals = [r for r in records if 'steps_per_second' in r]
   with open(os.path.join(RESULTS, f'{args.name}_quality.json')) as f:
     quality = json.load(f)
-  summary = {
-      'name': args.name,
-      # The scoring process's: this one leaves the accelerator to its children (JAX would take
-      # most of a GPU's memory on first use).
-      'machine': quality['machine'],
-      'plan': plan,
-      'train_minutes': intervals[-1]['train_seconds'] / 60,  # Compilation included.
-      'steps_per_second': speed_after_compilation(records),
-      'final_test_psnr': [r for r in records if 'test_psnr' in r][-1]['test_psnr'],
-      'settings': scored_settings(quality),
-      'results': result_files(args.name),
-  }
+  summary = summarize(args.name, plan, read_metrics(metrics_path), quality)
   stem = os.path.join(RESULTS, f'{args.name}_long_run')
   cli.write_text_atomic(stem + '.json', json.dumps(summary, indent=2))
   write_table(stem + '.md', summary)
   if args.bundle:
-    files = [os.path.join(RESULTS, f) for f in result_files(args.name)] + [
+    files = [os.path.join(RESULTS, f) for f in summary['results']] + [
         metrics_path, os.path.join(train_dir, configs.SAVED_CONFIG_NAME),
         os.path.join(run_dir(args.name), 'plan.json')]
     bundle(args.bundle, files)

@@ -31,15 +31,22 @@ def test_the_speed_leaves_out_the_first_interval_and_weighs_intervals_by_their_t
     long_run.speed_after_compilation(records[:2])
 
 
-def test_the_plan_takes_the_longest_doubling_that_fits():
+def test_the_plan_takes_the_longest_doubling_that_fits_with_its_start():
   # 20,000 steps at 100 steps/s: 200 s, 220 s (3.67 minutes) with the overhead.
   one = 20000 / 100 * long_run.OVERHEAD / 60
-  assert long_run.plan_schedule(20000, 100.0, 2 * one + 0.01, 6) == 2
-  assert long_run.plan_schedule(20000, 100.0, 2 * one - 0.01, 6) == 1
-  assert long_run.plan_schedule(20000, 100.0, 100 * one, 6) == 64
-  assert long_run.plan_schedule(20000, 100.0, 100 * one, 3) == 8
-  with pytest.raises(SystemExit, match='would take 3.7 minutes'):
-    long_run.plan_schedule(20000, 100.0, 3.0, 6)
+  assert long_run.plan_schedule(20000, 100.0, 0.0, 2 * one + 0.01, 6) == 2
+  assert long_run.plan_schedule(20000, 100.0, 0.0, 2 * one - 0.01, 6) == 1
+  assert long_run.plan_schedule(20000, 100.0, 60.0, 2 * one + 0.01, 6) == 1  # A minute's start.
+  assert long_run.plan_schedule(20000, 100.0, 0.0, 100 * one, 6) == 64
+  assert long_run.plan_schedule(20000, 100.0, 0.0, 100 * one, 3) == 8
+  with pytest.raises(SystemExit, match='would take 4.7 minutes'):
+    long_run.plan_schedule(20000, 100.0, 60.0, 3.0, 6)
+
+
+def test_intervals_hold_whole_metrics_intervals():
+  assert long_run.multiple_of(1750, 100) == 1700
+  assert long_run.multiple_of(2500, 100) == 2500
+  assert long_run.multiple_of(5, 100) == 100
 
 
 def flags(**changes) -> argparse.Namespace:
@@ -51,32 +58,53 @@ def flags(**changes) -> argparse.Namespace:
 
 def test_a_plan_is_reused_with_its_own_flags_only(tmp_path, monkeypatch):
   monkeypatch.setattr(long_run, 'run_dir', lambda name: str(tmp_path / name))
+  monkeypatch.setattr(long_run, 'RESULTS', str(tmp_path))
   probes = []
-  monkeypatch.setattr(long_run, 'make_plan', lambda args, env: probes.append(1) or {
+  monkeypatch.setattr(long_run, 'make_plan', lambda args, config, env: probes.append(1) or {
       'flags': long_run.plan_flags(args), 'max_steps': 80})
-  first = long_run.load_or_make_plan(flags(), {})
+  first = long_run.load_or_make_plan(flags(), None, {})
   assert probes == [1] and json.load(open(tmp_path / 't' / 'plan.json')) == first
-  assert long_run.load_or_make_plan(flags(), {}) == first and probes == [1]  # Not probed again.
+  assert long_run.load_or_make_plan(flags(), None, {}) == first and probes == [1]  # No probe.
   with pytest.raises(SystemExit, match='--fresh'):
-    long_run.load_or_make_plan(flags(minutes=9.0), {})
+    long_run.load_or_make_plan(flags(minutes=9.0), None, {})
 
 
-def test_the_table_gives_one_evaluation_minus_monte_carlo_on_the_same_views(tmp_path):
-  quality = {'settings': [{'setting': 's2', 'blur_px': 4.5, 'ours': {'psnr': 37.0},
-                           'monte_carlo': {'16': {'psnr': 36.0, 'views': 8},
-                                           '256': {'psnr': 40.0, 'views': 1,
-                                                   'ours_psnr_same_views': 37.5}}}]}
-  settings = long_run.scored_settings(quality)
-  assert settings[0]['monte_carlo']['16']['ours_same_views'] == 37.0
-  summary = {'name': 'n', 'machine': 'm', 'train_minutes': 3.0, 'steps_per_second': 99.0,
-             'final_test_psnr': 40.0, 'settings': settings, 'results': ['n_quality.json'],
-             'plan': {'factor': 4, 'max_steps': 80000, 'probe_steps_per_second': 100.0,
-                      'predicted_train_minutes': 2.9,
-                      'flags': {'gin_configs': ['c.gin'], 'gin_bindings': []}}}
+def test_a_new_plan_is_refused_over_results_of_its_name(tmp_path, monkeypatch):
+  monkeypatch.setattr(long_run, 'run_dir', lambda name: str(tmp_path / 'runs' / name))
+  monkeypatch.setattr(long_run, 'RESULTS', str(tmp_path))
+  monkeypatch.setattr(long_run, 'make_plan', lambda args, config, env: pytest.fail('probed'))
+  for f in ('t_quality.json', 'tx_quality.json', 't_other.json'):
+    open(tmp_path / f, 'w').close()
+  with pytest.raises(SystemExit, match=r'--name t \(t_quality.json\)'):
+    long_run.load_or_make_plan(flags(), None, {})
+
+
+def test_the_summary_and_table_give_one_evaluation_minus_monte_carlo_on_the_same_views(
+    tmp_path, monkeypatch):
+  monkeypatch.setattr(long_run, 'RESULTS', str(tmp_path))
+  quality = {'machine': 'm', 'settings': [
+      {'setting': 's2', 'blur_px': 4.5, 'ours': {'psnr': 37.0},
+       'monte_carlo': {'16': {'psnr': 36.0, 'views': 8},
+                       '256': {'psnr': 40.0, 'views': 1, 'ours_psnr_same_views': 37.5}}}]}
+  # The first interval ends at time 1030 after 30 s (its compilation); the last record at 1150.
+  records = [dict(interval(100, 4.0), time=1030.0, train_seconds=30.0),
+             dict(interval(200, 10.0), time=1040.0, train_seconds=40.0),
+             {'step': 200, 'test_psnr': 40.0, 'time': 1150.0}]
+  plan = {'factor': 4, 'max_steps': 80000, 'probe_steps_per_second': 100.0,
+          'predicted_train_minutes': 2.9, 'flags': {'gin_configs': ['c.gin'], 'gin_bindings': []}}
+  summary = long_run.summarize('n', plan, records, quality)
+  assert summary['train_wall_minutes'] == pytest.approx(150 / 60)
+  assert summary['steps_per_second'] == pytest.approx(10.0)
+  assert summary['results'] == ['n_long_run.json', 'n_long_run.md']
+  assert summary['settings'][0]['monte_carlo']['16']['ours_same_views'] == 37.0
   long_run.write_table(str(tmp_path / 't.md'), summary)
   rows = [line for line in open(tmp_path / 't.md') if line.startswith('| s2')]
   assert rows == ['| s2 | 4.5 | 37.00 | 16 | 8 | 36.00 | +1.00 |\n',
                   '| s2 | 4.5 | 37.50 | 256 | 1 | 40.00 | -2.50 |\n']
+
+
+def test_the_gpu_script_parses():
+  subprocess.run(['bash', '-n', os.path.join(REPO, 'benchmarks', 'gpu_long_run.sh')], check=True)
 
 
 def test_the_bundle_keeps_paths_relative_to_the_repository(tmp_path):
@@ -99,7 +127,8 @@ def test_a_long_run_of_a_debug_lens_model_plans_trains_scores_and_bundles(tmp_pa
              '--settings', 'dof_gauss_s2', '--spectrum_settings', 'dof_gauss_s2',
              '--spectrum_mc', '4', '--ratio_rounds', '1', '--name', name]
   try:
-    subprocess.run(command, check=True, cwd=tmp_path)  # The script finds the repository.
+    # The script finds the repository; PYTHON: this interpreter, not the PATH's python3.
+    subprocess.run(command, check=True, cwd=tmp_path, env=dict(os.environ, PYTHON=sys.executable))
     summary = json.load(open(os.path.join(long_run.RESULTS, f'{name}_long_run.json')))
     # debug.gin's 40 steps at hundreds of steps/s fit a minute twice over.
     assert summary['plan']['factor'] == 2 and summary['plan']['max_steps'] == 80

@@ -26,8 +26,12 @@ def tracked_sizes() -> dict[str, int]:
           if os.path.isfile(os.path.join(REPO, p))}
 
 
-@pytest.mark.skipif(shutil.which('git') is None or not os.path.isdir(os.path.join(REPO, '.git')),
-                    reason='not a git checkout')
+def in_a_git_checkout() -> bool:
+  return shutil.which('git') is not None and subprocess.run(
+      ['git', 'rev-parse', '--is-inside-work-tree'], cwd=REPO, capture_output=True).returncode == 0
+
+
+@pytest.mark.skipif(not in_a_git_checkout(), reason='not a git checkout (an unpacked sdist)')
 def test_the_tracked_tree_stays_under_its_budget():
   sizes = tracked_sizes()
   total = sum(sizes.values()) / 2**20
