@@ -215,7 +215,7 @@ def write_table(path: str, summary: dict) -> None:
            f'{" ".join(plan["flags"]["gin_configs"] + plan["flags"]["gin_bindings"])}; '
            f'{summary["machine"]}. Probe {plan["probe_steps_per_second"]:.1f} steps/s; trained '
            f'in {summary["train_wall_minutes"]:.1f} minutes from its first step (predicted '
-           f'{plan["predicted_train_minutes"]:.1f} with the start; '
+           f'{plan["predicted_train_minutes"]:.1f}; '
            f'{summary["steps_per_second"]:.1f} steps/s after the first metrics interval); last '
            f'test PSNR {summary["final_test_psnr"]:.2f} dB. PSNR (dB, 8-bit sRGB) against the '
            'ground truth; "gap": one evaluation minus Monte Carlo N on the views both scored. '

@@ -4,6 +4,7 @@ benchmarks/gpu_long_run.sh, as a GPU machine would run it, on the bundled scene 
 debug-sized lens model."""
 
 import argparse
+import glob
 import json
 import os
 import shutil
@@ -145,3 +146,26 @@ def test_a_long_run_of_a_debug_lens_model_plans_trains_scores_and_bundles(tmp_pa
       if f.startswith(name + '_'):
         os.remove(os.path.join(long_run.RESULTS, f))
     shutil.rmtree(os.path.join(REPO, 'runs', f'long_{name}'), ignore_errors=True)
+
+
+LONG_RUNS = sorted(os.path.basename(p)[:-len('_long_run.json')]
+                   for p in glob.glob(os.path.join(long_run.RESULTS, '*_long_run.json')))
+
+
+@pytest.mark.parametrize('name', LONG_RUNS)
+def test_committed_long_run_tables_are_what_their_json_says(name, tmp_path):
+  """A committed long run's own table, and its blur_quality and error_spectrum tables, are what
+  their writers make of the JSON beside them."""
+  import blur_quality
+  import error_spectrum
+  stems = {long_run: f'{name}_long_run', blur_quality: f'{name}_quality',
+           error_spectrum: f'{name}_spectrum'}
+  for module, stem in stems.items():
+    path = os.path.join(long_run.RESULTS, stem)
+    if module is error_spectrum and not os.path.isfile(path + '.json'):
+      continue  # Run with --no_spectrum.
+    with open(path + '.json') as f:
+      summary = json.load(f)
+    assert summary['name'] == (name if module is long_run else stem)
+    module.write_table(str(tmp_path / 'table.md'), summary)
+    assert (tmp_path / 'table.md').read_text() == open(path + '.md').read(), stem
