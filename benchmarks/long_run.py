@@ -31,7 +31,9 @@ can train one. In order, each step a process of its own (train.py and the benchm
 5. Writes results/<name>_long_run.json and .md (the plan, the measured speeds, one evaluation
    against Monte Carlo per setting), and with --bundle PATH one .tar.gz of every results/ file of
    this name and the run's metrics.jsonl, config.gin and plan.json: one file to copy back from a
-   GPU machine (checkpoints stay behind: 16-31 MB each for the grid configs).
+   GPU machine (checkpoints stay behind: 16-31 MB each for the grid configs). The bundle is
+   also written after the training and after blur_quality.py, so that a run stopped by a time
+   limit leaves what it had scored.
 
 Compiled programs persist between the processes (JAX's compilation cache in
 runs/long_<name>/jax_cache): the scoring processes share their renders' compilations. The probe
@@ -302,11 +304,23 @@ def main() -> None:
          + [f'--gin_bindings={b}' for b in args.gin_bindings + trained])
   benchmark = lambda script: [sys.executable, os.path.join(REPO, 'benchmarks', script)]
   metrics_path = os.path.join(train_dir, 'metrics.jsonl')
+  run_files = [metrics_path, os.path.join(train_dir, configs.SAVED_CONFIG_NAME),
+               os.path.join(run_dir(args.name), 'plan.json')]
+
+  def bundle_so_far() -> None:
+    # After each step, so that a run stopped by a time limit still leaves what it scored.
+    if args.bundle:
+      files = [os.path.join(RESULTS, f) for f in result_files(args.name)] + run_files
+      bundle(args.bundle, files)
+      print(f'{args.bundle}: {len(files)} files', flush=True)
+
+  bundle_so_far()
   run(benchmark('train_curve.py') + ['--metrics', metrics_path, '--name', args.name], env)
   run(benchmark('blur_quality.py') + gin + [
       '--filter', args.filter, '--settings', args.settings, '--mc', args.mc,
       '--mc_large_views', str(args.mc_large_views), '--ratio_rounds', str(args.ratio_rounds),
       '--name', f'{args.name}_quality'], env)
+  bundle_so_far()
   if not args.no_spectrum:
     run(benchmark('error_spectrum.py') + gin + [
         '--filter', args.filter, '--settings', spectrum_settings, '--mc', str(args.spectrum_mc),
@@ -318,12 +332,7 @@ def main() -> None:
   stem = os.path.join(RESULTS, f'{args.name}_long_run')
   cli.write_text_atomic(stem + '.json', json.dumps(summary, indent=2))
   write_table(stem + '.md', summary)
-  if args.bundle:
-    files = [os.path.join(RESULTS, f) for f in summary['results']] + [
-        metrics_path, os.path.join(train_dir, configs.SAVED_CONFIG_NAME),
-        os.path.join(run_dir(args.name), 'plan.json')]
-    bundle(args.bundle, files)
-    print(f'{args.bundle}: {len(files)} files', flush=True)
+  bundle_so_far()
 
 
 if __name__ == '__main__':

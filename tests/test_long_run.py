@@ -134,7 +134,11 @@ def test_a_long_run_of_a_debug_lens_model_plans_trains_scores_and_bundles(tmp_pa
     # debug.gin's 40 steps at hundreds of steps/s fit a minute twice over.
     assert summary['plan']['factor'] == 2 and summary['plan']['max_steps'] == 80
     assert [r['setting'] for r in summary['settings']] == ['dof_gauss_s2']
-    assert open(out / 'log.txt').read().startswith('jax ')  # What JAX runs on, first.
+    log = open(out / 'log.txt').read()
+    assert log.startswith('jax ')  # What JAX runs on, first.
+    # Bundled after the training, after blur_quality and at the end.
+    assert [line.split(': ')[1] for line in log.splitlines()
+            if 'long_run.tar.gz: ' in line] == ['3 files', '10 files', '17 files']
     with tarfile.open(out / 'long_run.tar.gz') as tar:
       names = set(tar.getnames())
     assert {f'benchmarks/results/{name}_{part}' for part in (
