@@ -332,8 +332,8 @@ def contact_sheet(frames: list[np.ndarray], labels: list[str], columns: int = 6,
 
 
 # zlib level 6 (zlib's own default), not OpenCV's: contact sheets of magnified tiles come out
-# about 3x smaller (benchmarks/results keeps them in git, and the device tool carries at most
-# 64 MiB of the tree), for 0.24 s per 800 x 800 photograph (0.03 at OpenCV's default).
+# about 3x smaller (benchmarks/results keeps them in git, and a GPU check copies the tree, at most
+# 64 MiB), for 0.24 s per 800 x 800 photograph (0.03 at OpenCV's default).
 PNG_COMPRESSION = 6
 
 

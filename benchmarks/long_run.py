@@ -36,8 +36,10 @@ can train one. In order, each step a process of its own (train.py and the benchm
    limit leaves what it had scored.
 
 Compiled programs persist between the processes (JAX's compilation cache in
-runs/long_<name>/jax_cache): the scoring processes share their renders' compilations. The probe
-and the training compile their steps apart (the schedule's length is a constant of the step).
+runs/long_<name>/jax_cache). Measured with the debug lens model (2026-12-25, JAX's debug log of
+cache hits): error_spectrum.py after blur_quality.py took 3 of its compiled programs from the
+cache, 8.9 s against 13.3-13.6 s without them; train.py after a probe of another length took 1
+of its 2 (not the step: the schedule's length is a constant of it).
 """
 
 import argparse
@@ -61,7 +63,9 @@ from internal import evaluation
 REPO, RESULTS = benchmark_io.REPO, benchmark_io.RESULTS
 # Test-set evaluations and checkpoints over the planned schedule.
 TEST_POINTS = 8
-# Predicted training time: the probe's steps/s, times this for the evaluations and checkpoints.
+# Predicted training time: the probe's steps/s, times this for the evaluations and checkpoints:
+# a margin, not a measurement. The one long run so far (motion_grid.gin, 40,000 steps here) was
+# predicted 45.3 minutes from a probe slowed by tests beside it, and trained in 39.2.
 OVERHEAD = 1.1
 
 
@@ -288,9 +292,9 @@ def main() -> None:
     blur_quality.select_settings(scene, names, config.data_dir)
   if args.fresh:
     shutil.rmtree(run_dir(args.name), ignore_errors=True)
-  env = dict(os.environ, PYTHONPATH=os.pathsep.join(
-      [REPO] + [p for p in os.environ.get('PYTHONPATH', '').split(os.pathsep) if p]),
-      JAX_COMPILATION_CACHE_DIR=os.path.abspath(os.path.join(run_dir(args.name), 'jax_cache')))
+  # The children import the package as this process did (installed, or on PYTHONPATH).
+  env = dict(os.environ, JAX_COMPILATION_CACHE_DIR=os.path.abspath(
+      os.path.join(run_dir(args.name), 'jax_cache')))
   plan = load_or_make_plan(args, config, env)
 
   train_dir = os.path.join(run_dir(args.name), 'train')

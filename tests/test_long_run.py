@@ -20,7 +20,7 @@ import long_run  # noqa: E402
 
 
 def interval(step: int, steps_per_second: float) -> dict:
-  return {'step': step, 'steps_per_second': steps_per_second, 'loss': 0.0}
+  return {'step': step, 'steps_per_second': steps_per_second}
 
 
 def test_the_speed_leaves_out_the_first_interval_and_weighs_intervals_by_their_time():
